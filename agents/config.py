@@ -1,0 +1,110 @@
+"""The controller's part of the scenario schema: one dataclass per TOML table.
+
+The scenario loader (sim.scenario) reads these tables by field name and type; the
+checks of values that only make sense together live in `check`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class HorizonConfig:
+    """Prediction horizon and spline parametrisation (§3.1, §4)."""
+
+    T: float = 50.0  # prediction horizon (s)
+    dt: float = 1.0  # MPC step ΔT (s)
+    degree: int = 3  # spline degree of y_i and s_i
+    breakpoints: int = 11  # breakpoints on [0, T], ends included
+    m: int = 5  # degree of the local path polynomials (21)-(22)
+    s_T: float = 75.0  # length of the path window of (21)-(23)
+    quadrature_nodes: int = 8  # Gauss–Legendre nodes per knot interval for (16a)
+
+
+@dataclass(frozen=True)
+class CostConfig:
+    """Weights of (16a)."""
+
+    Q_p: list[list[float]] = field(default_factory=lambda: [[1.0, 0.0], [0.0, 1.0]])
+    Q_s: float = 10.0
+    U_d: float = 1.0  # desired barycenter speed (12)
+
+
+@dataclass(frozen=True)
+class AdmmConfig:
+    """Relaxed ADMM (25)-(29) and Algorithm 1."""
+
+    rho: float = 10.0
+    alpha: float = 0.6
+    K_init: int = 20
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """The CasADi NLP solver of the local problem (25)."""
+
+    plugin: str = "gauss-newton"  # or "ipopt", the reference
+    max_iter: int = 30
+    tol: float = 1e-8
+
+
+@dataclass(frozen=True)
+class PathConfig:
+    """The path p(s); `params` go to agents.paths.make_path."""
+
+    kind: str = "sine"
+    params: dict[str, object] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class FormationConfig:
+    """Desired offsets Δp_i^p in the path frame (9): a named shape or explicit offsets."""
+
+    shape: str = "triangle"  # triangle | line | explicit
+    side: float = 20.0
+    vehicles: int = 6
+    offsets: list[list[float]] = field(default_factory=list)  # with shape = "explicit"
+
+
+@dataclass(frozen=True)
+class GraphConfig:
+    """The undirected communication graph G = (V, E) of §3.2."""
+
+    kind: str = "ring"  # ring | complete | knn | explicit
+    k: int = 2  # neighbours per vehicle for "knn"
+    edges: list[list[int]] = field(default_factory=list)  # with kind = "explicit"
+
+
+@dataclass(frozen=True)
+class MarineModel:
+    """Hand-position model of §4.1: only what the controller needs."""
+
+    L: float = 1.0  # hand length (32)
+    current: list[float] = field(default_factory=lambda: [0.15, 0.15])  # V, A3
+
+
+@dataclass(frozen=True)
+class UnicycleModel:
+    """Input bounds (41) of §4.2."""
+
+    u1_min: float = -1.0
+    u1_max: float = 2.0
+    u2_min: float = -0.39269908169872414  # -π/8
+    u2_max: float = 0.39269908169872414
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Everything an agent needs to build and run its local problem."""
+
+    vehicle: str  # "marine" | "unicycle"
+    horizon: HorizonConfig
+    cost: CostConfig
+    admm: AdmmConfig
+    solver: SolverConfig
+    path: PathConfig
+    formation: FormationConfig
+    graph: GraphConfig
+    marine: MarineModel
+    unicycle: UnicycleModel

@@ -1,0 +1,162 @@
+"""One agent's controller as a pure function of its memory and inbox (Algorithm 1).
+
+    plan(memory, x_i(t_k), t_k, k)  ->  memory', cmd_i(k), {j: w_i→j}
+    absorb(memory, {j: w_j→i})      ->  memory'
+
+No clocks decide anything, no I/O and no global state: the in-process runner and the
+networked agent process call exactly these two functions, which is why a lockstep run
+over Zenoh reproduces the in-process run number for number.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from agents.admm import packet, relax
+from agents.config import ControllerConfig
+from agents.flat import Frame, greville, rotation
+from agents.paths import LocalFit, Path
+from agents.problem import LocalProblem, sqrt_psd
+
+
+@dataclass(frozen=True)
+class Plan:
+    """cmd_i(k): the output spline the vehicle's autopilot executes from time t0 on.
+
+    The spline lives in `frame` (see agents.flat); `step` is the MPC step that issued
+    it, which differs from the step of t0 when a fallback re-issues an older plan."""
+
+    step: int
+    t0: float
+    Y: np.ndarray  # (n, n_q) output coefficients
+    S: np.ndarray  # (n,) coefficients of s_i
+    frame: Frame
+    fallback: bool = False
+
+
+@dataclass(frozen=True)
+class Memory:
+    """What agent i carries from one round to the next."""
+
+    Y: np.ndarray
+    S: np.ndarray
+    z: dict[int, np.ndarray]
+    lam_g: np.ndarray
+    frame: Frame
+    plan: Plan | None = None
+    fallbacks: int = 0
+
+
+@dataclass(frozen=True)
+class StepOut:
+    memory: Memory
+    plan: Plan
+    outbox: dict[int, np.ndarray]
+    solve_ms: float
+    fallback: bool
+    iterations: int
+    status: str
+
+
+class AgentCore:
+    """Agent i's local problem, built once, and its relaxed-ADMM bookkeeping."""
+
+    def __init__(
+        self,
+        cfg: ControllerConfig,
+        agent: int,
+        neighbours: list[int],
+        offset: np.ndarray,
+        path: Path,
+        problem: LocalProblem | None = None,
+    ) -> None:
+        self.cfg, self.agent, self.neighbours = cfg, agent, list(neighbours)
+        self.offset = np.asarray(offset, float)
+        self.path = path
+        self.problem = problem or LocalProblem(cfg)
+        self.flat = self.problem.flat
+        basis = self.flat.basis
+        h = cfg.horizon
+        self.fit = LocalFit(h.s_T, h.m)
+        self.shift = basis.shift_map(h.dt)
+        self.s_at_dt = basis.matrix(np.array([h.dt]))[0]
+        self.Q_p = np.asarray(cfg.cost.Q_p, float)
+        L = self.problem.layout
+        self._lbx = np.full(L.n_x, -np.inf)
+        self._ubx = np.full(L.n_x, np.inf)
+
+    def start(self, x0: np.ndarray, s_init: float = 0.0) -> Memory:
+        """Initial guess before the K_init rounds: the vehicle's own motion, s moving at
+        U_d, and z at the consensus value ρ s (so the first rounds are not pulled to 0)."""
+        S = s_init + self.cfg.cost.U_d * greville(self.flat.basis)
+        rho = self.cfg.admm.rho
+        return Memory(
+            Y=self.flat.initial_guess(x0),
+            S=S,
+            z={j: rho * S for j in self.neighbours},
+            lam_g=np.zeros(self.problem.n_g),
+            frame=self.flat.frame(x0),
+        )
+
+    def plan(self, mem: Memory, x: np.ndarray, t: float, step: int, advance: bool) -> StepOut:
+        """One local step (25). With `advance` the horizon has moved by ΔT since the
+        last round: extrapolate y, s and every z onto it first (Algorithm 1) and fix
+        s_i(t) to the previous plan's value at ΔT (C3)."""
+        if advance:
+            s0 = float(self.s_at_dt @ mem.S)
+            Y, S = self.shift @ mem.Y, self.shift @ mem.S
+            z = {j: self.shift @ v for j, v in mem.z.items()}
+        else:
+            s0, Y, S, z = float(mem.S[0]), mem.Y, mem.S, mem.z
+        frame = self.flat.frame(x)
+        Y = self.flat.reframe(Y, mem.frame, frame)
+
+        h, L = self.cfg.horizon, self.problem.layout
+        P, R = self.fit(self.path, s0)
+        C = P + np.einsum("kab,b->ka", R, self.offset)
+        C[0] -= frame.origin
+        Rf = rotation(frame.theta)
+        zsum = sum(z.values(), np.zeros(L.n))
+        p = L.pack(C @ Rf, sqrt_psd(Rf.T @ self.Q_p @ Rf), s0, zsum, len(self.neighbours))
+
+        lbx, ubx = self._lbx.copy(), self._ubx.copy()
+        idx, vals = self.flat.fixed(x)
+        lbx[idx] = ubx[idx] = vals
+        lbx[L.n_y :], ubx[L.n_y :] = s0, s0 + h.s_T
+        ubx[L.n_y] = s0
+        x0 = np.clip(np.concatenate([Y.ravel(order="F"), S]), lbx, ubx)
+
+        t_start = time.perf_counter()
+        res = self.problem.solver.solve(x0, p, lbx, ubx, mem.lam_g)
+        solve_ms = (time.perf_counter() - t_start) * 1e3
+        ok = res.success and bool(np.all(np.isfinite(res.x)))
+
+        if ok:
+            Y, S = res.x[: L.n_y].reshape((L.n, 2), order="F"), res.x[L.n_y :]
+            lam_g = res.lam_g
+            plan = Plan(step, t, Y, S, frame)
+            fallbacks = mem.fallbacks
+        else:
+            # Keep flying the last plan that worked; stale multipliers would make the
+            # next solve fail as well, so start them from zero. The last finite iterate
+            # is still the best guess for the next round.
+            xw = res.x if np.all(np.isfinite(res.x)) else x0
+            Y, S = xw[: L.n_y].reshape((L.n, 2), order="F"), xw[L.n_y :]
+            lam_g = np.zeros_like(mem.lam_g)
+            previous = mem.plan or Plan(step, t, Y, S, frame)
+            plan = replace(previous, step=step, fallback=True)
+            fallbacks = mem.fallbacks + 1
+
+        rho = self.cfg.admm.rho
+        outbox = {j: packet(S, z[j], rho) for j in self.neighbours}
+        memory = Memory(Y, S, z, lam_g, frame, plan, fallbacks)
+        return StepOut(memory, plan, outbox, solve_ms, not ok, res.iterations, res.status)
+
+    def absorb(self, mem: Memory, inbox: dict[int, np.ndarray]) -> Memory:
+        """z_i[j] ← (1 − α) z_i[j] + α w_j→i for every packet that arrived (29)."""
+        alpha = self.cfg.admm.alpha
+        z = {j: relax(v, inbox[j], alpha) if j in inbox else v for j, v in mem.z.items()}
+        return replace(mem, z=z)

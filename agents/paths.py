@@ -1,0 +1,420 @@
+"""Paths parametrised by arc length, eq. (8), and their local polynomial fits, eqs. (21)-(22).
+
+Every path maps any real s to a point with ‖p'(s)‖ = 1 (8), so s is the distance
+travelled along it. R_p(s) has the unit tangent and the left normal as columns: it
+rotates the path-tangential frame, in which the formation offsets Δp_i are given (9),
+into the inertial frame.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from scipy.special import ellipe, ellipeinc
+
+
+@runtime_checkable
+class Path(Protocol):
+    """A C¹ planar curve p(s) with ‖p'(s)‖ = 1, eq. (8), defined for every real s."""
+
+    @property
+    def length(self) -> float:
+        """Arc length of the path; math.inf for paths without an end."""
+        ...
+
+    def position(self, s: np.ndarray) -> np.ndarray:
+        """p(s): s of shape (...) gives (..., 2)."""
+        ...
+
+    def tangent(self, s: np.ndarray) -> np.ndarray:
+        """Unit tangent p'(s), shape (..., 2)."""
+        ...
+
+    def rotation(self, s: np.ndarray) -> np.ndarray:
+        """R_p(s), shape (..., 2, 2): columns are the tangent and the left normal."""
+        ...
+
+
+def _frame(t: np.ndarray) -> np.ndarray:
+    """R_p from the unit tangent t (..., 2): [t, n] with n = t turned by +90°."""
+    n = np.stack([-t[..., 1], t[..., 0]], axis=-1)
+    return np.stack([t, n], axis=-1)
+
+
+def _finite(value: float, name: str) -> float:
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value}")
+    return value
+
+
+def _point(value: object, name: str) -> tuple[float, float]:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (2,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be a finite pair (x, y), got {value!r}")
+    return (float(arr[0]), float(arr[1]))
+
+
+@dataclass(frozen=True)
+class SinePath:
+    """The paper's path, eq. (30): p(s) = [σ(s), A sin(2π σ(s)/λ)], σ(0) = 0.
+
+    The arc length from x = 0 to x of y = A sin(kx), k = 2π/λ, is in closed form
+    L(x) = √(1 + a²)/k · E(kx | a²/(1 + a²)), a = Ak, with E the incomplete elliptic
+    integral of the second kind. σ = L⁻¹ is found by Newton's method, so position and
+    tangent satisfy (8) to rounding error rather than to an interpolation tolerance.
+    """
+
+    amplitude: float = 15.0
+    wavelength: float = 200.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "amplitude", _finite(self.amplitude, "amplitude"))
+        wavelength = _finite(self.wavelength, "wavelength")
+        if wavelength <= 0.0:
+            raise ValueError(f"wavelength must be > 0, got {wavelength}")
+        object.__setattr__(self, "wavelength", wavelength)
+
+    @property
+    def length(self) -> float:
+        return math.inf
+
+    @cached_property
+    def _k(self) -> float:
+        return 2.0 * math.pi / self.wavelength
+
+    @cached_property
+    def _a(self) -> float:
+        return self.amplitude * self._k
+
+    @cached_property
+    def _m(self) -> float:
+        return self._a**2 / (1.0 + self._a**2)
+
+    @cached_property
+    def _scale(self) -> float:
+        return math.sqrt(1.0 + self._a**2) / self._k
+
+    @cached_property
+    def period_length(self) -> float:
+        """Arc length of one wavelength: L(λ) = 4 √(1 + a²) E(m) / k."""
+        return 4.0 * self._scale * float(ellipe(self._m))
+
+    def _speed(self, x: np.ndarray) -> np.ndarray:
+        """dL/dx = ‖[1, a cos(kx)]‖ ≥ 1, so Newton's method is well conditioned."""
+        return np.sqrt(1.0 + (self._a * np.cos(self._k * x)) ** 2)
+
+    def _sigma(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """σ(s) as (whole wavelengths n, remainder x in [-λ/2, λ/2]), σ = nλ + x.
+
+        Splitting off whole periods keeps Newton's residual at the rounding level of
+        a number of order λ, whatever |s| is, and lets sin(kx) be evaluated without
+        losing digits to a large argument.
+        """
+        s = np.asarray(s, dtype=float)
+        n = np.round(s / self.period_length)
+        r = s - n * self.period_length
+        x = r * (self.wavelength / self.period_length)
+        tol = 4.0 * np.finfo(float).eps * self.wavelength
+        # Quadratic convergence from this start takes about 5 steps; the cap only
+        # guards against a residual stuck at the rounding floor.
+        for _ in range(50):
+            dx = (self._scale * ellipeinc(self._k * x, self._m) - r) / self._speed(x)
+            x = x - dx
+            if np.all(np.abs(dx) <= tol):
+                break
+        return n, x
+
+    def position(self, s: np.ndarray) -> np.ndarray:
+        n, x = self._sigma(s)
+        return np.stack([n * self.wavelength + x, self.amplitude * np.sin(self._k * x)], axis=-1)
+
+    def tangent(self, s: np.ndarray) -> np.ndarray:
+        _, x = self._sigma(s)
+        slope = self._a * np.cos(self._k * x)
+        return np.stack([np.ones_like(slope), slope], axis=-1) / np.sqrt(1.0 + slope**2)[..., None]
+
+    def rotation(self, s: np.ndarray) -> np.ndarray:
+        return _frame(self.tangent(s))
+
+
+@dataclass(frozen=True)
+class LinePath:
+    """A straight line through `start` (s = 0) with the given heading in radians."""
+
+    start: tuple[float, float] = (0.0, 0.0)
+    heading: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "start", _point(self.start, "start"))
+        object.__setattr__(self, "heading", _finite(self.heading, "heading"))
+
+    @property
+    def length(self) -> float:
+        return math.inf
+
+    @cached_property
+    def _direction(self) -> np.ndarray:
+        return np.array([math.cos(self.heading), math.sin(self.heading)])
+
+    def position(self, s: np.ndarray) -> np.ndarray:
+        s = np.asarray(s, dtype=float)
+        return np.asarray(self.start) + s[..., None] * self._direction
+
+    def tangent(self, s: np.ndarray) -> np.ndarray:
+        s = np.asarray(s, dtype=float)
+        return np.broadcast_to(self._direction, (*s.shape, 2)).copy()
+
+    def rotation(self, s: np.ndarray) -> np.ndarray:
+        return _frame(self.tangent(s))
+
+
+@dataclass(frozen=True)
+class CirclePath:
+    """A circle traversed for ever; s = 0 at center + radius·(cos, sin)(start_angle).
+
+    The default start angle puts s = 0 at the bottom of a counter-clockwise circle,
+    heading along +x like the other paths. The circle has no end (`length` is
+    math.inf): s beyond one turn, 2π·radius, goes round again.
+    """
+
+    center: tuple[float, float]
+    radius: float
+    start_angle: float = -math.pi / 2
+    ccw: bool = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "center", _point(self.center, "center"))
+        radius = _finite(self.radius, "radius")
+        if radius <= 0.0:
+            raise ValueError(f"radius must be > 0, got {radius}")
+        object.__setattr__(self, "radius", radius)
+        object.__setattr__(self, "start_angle", _finite(self.start_angle, "start_angle"))
+
+    @property
+    def length(self) -> float:
+        return math.inf
+
+    def _angle(self, s: np.ndarray) -> np.ndarray:
+        turn = 1.0 if self.ccw else -1.0
+        return self.start_angle + turn * np.asarray(s, dtype=float) / self.radius
+
+    def position(self, s: np.ndarray) -> np.ndarray:
+        phi = self._angle(s)
+        radial = np.stack([np.cos(phi), np.sin(phi)], axis=-1)
+        return np.asarray(self.center) + self.radius * radial
+
+    def tangent(self, s: np.ndarray) -> np.ndarray:
+        phi = self._angle(s)
+        turn = 1.0 if self.ccw else -1.0
+        return turn * np.stack([-np.sin(phi), np.cos(phi)], axis=-1)
+
+    def rotation(self, s: np.ndarray) -> np.ndarray:
+        return _frame(self.tangent(s))
+
+
+@dataclass(frozen=True)
+class _Pieces:
+    """Lines and arcs of a waypoint path, one row per piece, ordered by start s0.
+
+    Line pieces use origin and direction; arc pieces use center, phi0 (angle of the
+    start point seen from the center) and turn (+1 left, -1 right).
+    """
+
+    s0: np.ndarray
+    is_arc: np.ndarray
+    origin: np.ndarray
+    direction: np.ndarray
+    center: np.ndarray
+    phi0: np.ndarray
+    turn: np.ndarray
+
+
+@dataclass(frozen=True)
+class WaypointPath:
+    """Straight segments between waypoints, corners rounded by arcs of `radius`.
+
+    Each arc is tangent to both segments of its corner, so the path is C¹ and its
+    arc length is exact. s = 0 at the first waypoint and s = `length` at the last;
+    beyond them the path goes on along the first and last segments' lines.
+    """
+
+    points: tuple[tuple[float, float], ...]
+    radius: float
+    _pieces: _Pieces = field(init=False, repr=False, compare=False)
+    _length: float = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        points = tuple(_point(p, f"waypoint {i}") for i, p in enumerate(self.points))
+        if len(points) < 2:
+            raise ValueError(f"a waypoint path needs at least 2 points, got {len(points)}")
+        radius = _finite(self.radius, "radius")
+        if radius <= 0.0:
+            raise ValueError(f"radius must be > 0, got {radius}")
+        object.__setattr__(self, "points", points)
+        object.__setattr__(self, "radius", radius)
+        pieces, length = _fillet(np.array(points), radius)
+        object.__setattr__(self, "_pieces", pieces)
+        object.__setattr__(self, "_length", length)
+
+    @property
+    def length(self) -> float:
+        return self._length
+
+    def _locate(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Piece index and distance into it; the end pieces extend to ±∞."""
+        s = np.asarray(s, dtype=float)
+        s0 = self._pieces.s0
+        # side="right" skips zero-length pieces, which share s0 with their successor.
+        j = np.clip(np.searchsorted(s0, s, side="right") - 1, 0, len(s0) - 1)
+        return j, s - s0[j]
+
+    def _arc_angle(self, j: np.ndarray, ds: np.ndarray) -> np.ndarray:
+        pc = self._pieces
+        return pc.phi0[j] + pc.turn[j] * ds / self.radius
+
+    def position(self, s: np.ndarray) -> np.ndarray:
+        pc = self._pieces
+        j, ds = self._locate(s)
+        line = pc.origin[j] + ds[..., None] * pc.direction[j]
+        phi = self._arc_angle(j, ds)
+        arc = pc.center[j] + self.radius * np.stack([np.cos(phi), np.sin(phi)], axis=-1)
+        return np.where(pc.is_arc[j][..., None], arc, line)
+
+    def tangent(self, s: np.ndarray) -> np.ndarray:
+        pc = self._pieces
+        j, ds = self._locate(s)
+        phi = self._arc_angle(j, ds)
+        arc = pc.turn[j][..., None] * np.stack([-np.sin(phi), np.cos(phi)], axis=-1)
+        return np.where(pc.is_arc[j][..., None], arc, pc.direction[j])
+
+    def rotation(self, s: np.ndarray) -> np.ndarray:
+        return _frame(self.tangent(s))
+
+
+def _fillet(points: np.ndarray, radius: float) -> tuple[_Pieces, float]:
+    """Table of line and arc pieces for the waypoints, and the total arc length."""
+    seg = np.diff(points, axis=0)
+    seg_len = np.linalg.norm(seg, axis=1)
+    for i in np.flatnonzero(seg_len == 0.0):
+        raise ValueError(f"waypoints {i} and {i + 1} coincide")
+    u = seg / seg_len[:, None]
+    # Signed turn at each interior waypoint, and the distance from the corner to
+    # where its arc meets each segment.
+    cross = u[:-1, 0] * u[1:, 1] - u[:-1, 1] * u[1:, 0]
+    dot = np.einsum("ij,ij->i", u[:-1], u[1:])
+    turn_angle = np.arctan2(cross, dot)
+    for i in np.flatnonzero(np.abs(turn_angle) > math.pi - 1e-9):
+        raise ValueError(f"the path reverses direction at waypoint {i + 1}; no fillet exists")
+    cut = np.concatenate([[0.0], radius * np.tan(np.abs(turn_angle) / 2.0), [0.0]])
+    straight = seg_len - cut[:-1] - cut[1:]
+    for i in np.flatnonzero(straight < -1e-12 * seg_len):
+        raise ValueError(
+            f"fillet of radius {radius} does not fit between waypoints {i} and {i + 1}: "
+            f"the arcs need {cut[i] + cut[i + 1]:.6g} m of the {seg_len[i]:.6g} m segment"
+        )
+    straight = np.maximum(straight, 0.0)
+
+    rows: list[tuple[float, bool, np.ndarray, np.ndarray, np.ndarray, float, float]] = []
+    zero = np.zeros(2)
+    s = 0.0
+    for i in range(len(seg)):
+        # Line pieces are kept even when empty so that the end pieces are lines.
+        rows.append((s, False, points[i] + cut[i] * u[i], u[i], zero, 0.0, 0.0))
+        s += straight[i]
+        if i + 1 < len(seg) and turn_angle[i] != 0.0:
+            sign = math.copysign(1.0, turn_angle[i])
+            meet = points[i + 1] - cut[i + 1] * u[i]
+            left = np.array([-u[i, 1], u[i, 0]])
+            center = meet + sign * radius * left
+            phi0 = math.atan2(meet[1] - center[1], meet[0] - center[0])
+            rows.append((s, True, zero, zero, center, phi0, sign))
+            s += radius * abs(turn_angle[i])
+    s0, is_arc, origin, direction, center, phi0, turn = zip(*rows, strict=True)
+    pieces = _Pieces(
+        s0=np.array(s0),
+        is_arc=np.array(is_arc),
+        origin=np.array(origin),
+        direction=np.array(direction),
+        center=np.array(center),
+        phi0=np.array(phi0),
+        turn=np.array(turn),
+    )
+    return pieces, s
+
+
+_KINDS: dict[str, type] = {
+    "sine": SinePath,
+    "line": LinePath,
+    "circle": CirclePath,
+    "waypoints": WaypointPath,
+}
+
+
+def make_path(kind: str, **params: object) -> Path:
+    """Build a path from a scenario's description, e.g. make_path("sine", amplitude=15).
+
+    Raises ValueError naming an unknown kind, an unknown or missing parameter, or an
+    invalid value (a radius <= 0, fewer than 2 waypoints, a fillet that does not fit).
+    """
+    cls = _KINDS.get(kind)
+    if cls is None:
+        raise ValueError(f"unknown path kind {kind!r}; expected one of {sorted(_KINDS)}")
+    fields = [f for f in dataclasses.fields(cls) if f.init]
+    names = {f.name for f in fields}
+    unknown = sorted(set(params) - names)
+    if unknown:
+        raise ValueError(
+            f"unknown parameter(s) {unknown} for path kind {kind!r}; expected {sorted(names)}"
+        )
+    required = {
+        f.name
+        for f in fields
+        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+    }
+    missing = sorted(required - set(params))
+    if missing:
+        raise ValueError(f"missing parameter(s) {missing} for path kind {kind!r}")
+    return cls(**params)
+
+
+class LocalFit:
+    """Local polynomial approximation of p and R_p, eqs. (21)-(22), over [s0, s0 + s_T].
+
+    The polynomials are in the scaled variable σ/s_T ∈ [0, 1] rather than in σ: with
+    s_T = 75 and m = 5 the monomials σ^k span about nine orders of magnitude, their
+    scaled versions none, which keeps the least-squares problem and any optimisation
+    built on the coefficients well conditioned. The fit is least squares on
+    Chebyshev nodes, which avoids the Runge oscillation of equispaced samples; the
+    nodes and the pseudo-inverse depend only on s_T and m and are computed once.
+    """
+
+    def __init__(self, s_T: float, m: int, n_nodes: int | None = None) -> None:
+        if not s_T > 0.0:
+            raise ValueError(f"s_T must be > 0, got {s_T}")
+        if m < 0:
+            raise ValueError(f"polynomial degree m must be >= 0, got {m}")
+        n = 2 * (m + 1) if n_nodes is None else n_nodes
+        if n < m + 1:
+            raise ValueError(f"n_nodes must be >= m + 1 = {m + 1}, got {n}")
+        self.s_T = float(s_T)
+        self.m = m
+        # Chebyshev points of the first kind mapped to [0, s_T], ascending.
+        self.nodes = 0.5 * self.s_T * (1.0 - np.cos((2 * np.arange(n) + 1) * np.pi / (2 * n)))
+        vander = np.vander(self.nodes / self.s_T, m + 1, increasing=True)
+        self._pinv = np.linalg.pinv(vander)
+
+    def __call__(self, path: Path, s0: float) -> tuple[np.ndarray, np.ndarray]:
+        """Return (P, R): P shape (m+1, 2), R shape (m+1, 2, 2) with
+        p(s0 + σ) ≈ Σ_k P[k] (σ/s_T)^k and R_p(s0 + σ) ≈ Σ_k R[k] (σ/s_T)^k for σ in [0, s_T].
+        """
+        s = s0 + self.nodes
+        n = len(self.nodes)
+        samples = np.concatenate([path.position(s), path.rotation(s).reshape(n, 4)], axis=1)
+        coeffs = self._pinv @ samples
+        return coeffs[:, :2], coeffs[:, 2:].reshape(self.m + 1, 2, 2)

@@ -1,0 +1,173 @@
+"""A Gauss–Newton SQP for the spline MPC problems.
+
+The problems are nonlinear least squares plus a convex quadratic (the s-speed term of
+(16a) and the ADMM terms of (26)):
+
+    min ‖r(x, p)‖² + φ(x, p)   s.t.  lbx ≤ x ≤ ubx,  lbg ≤ g(x, p) ≤ ubg.
+
+Each iteration solves one dense QP (DAQP) with the Gauss–Newton Hessian 2 JᵀJ + ∇²φ,
+positive semidefinite by construction, so no convexification is ever needed: the
+exact Hessian of (16a) is indefinite away from the solution, which made CasADi's
+sqpmethod fail. Steps are accepted by backtracking on an ℓ1 merit function.
+
+Every CasADi function is built once and evaluated through its zero-copy buffer on
+numpy arrays allocated once: at this problem size a plain call costs more in argument
+conversion than in arithmetic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+FEAS_TOL = 1e-8
+
+
+@dataclass(frozen=True)
+class NlpSpec:
+    """Symbols and expressions of one problem; φ must be quadratic in x."""
+
+    x: ca.SX
+    p: ca.SX
+    r: ca.SX
+    phi: ca.SX
+    g: ca.SX
+    lbg: np.ndarray
+    ubg: np.ndarray
+
+
+@dataclass(frozen=True)
+class Result:
+    x: np.ndarray
+    lam_g: np.ndarray
+    success: bool
+    iterations: int
+    status: str
+
+
+class Buffered:
+    """A CasADi function bound to numpy arrays: write `args[i][:]`, call, read `res[i]`
+    (nonzeros, column-major)."""
+
+    def __init__(self, f: ca.Function, bind_args: dict[int, np.ndarray] | None = None) -> None:
+        self._buf, self._eval = f.buffer()
+        bind_args = bind_args or {}
+        self.args = [bind_args.get(i, np.zeros(f.nnz_in(i))) for i in range(f.n_in())]
+        self.res = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        for i, a in enumerate(self.args):
+            self._buf.set_arg(i, memoryview(a))
+        for i, a in enumerate(self.res):
+            self._buf.set_res(i, memoryview(a))
+
+    def __call__(self) -> None:
+        self._eval()
+
+    def stats(self) -> dict:
+        return self._buf.stats()
+
+
+class GaussNewtonSQP:
+    """Solve an `NlpSpec` from a warm start; built once, called every MPC step."""
+
+    def __init__(self, spec: NlpSpec, max_iter: int = 20, tol: float = 1e-8) -> None:
+        x, p = spec.x, spec.p
+        self.n_x, self.n_g, self.n_r = x.shape[0], spec.g.shape[0], spec.r.shape[0]
+        # Inequalities are solved to a margin inside their bounds, so that an iterate
+        # accepted within the tolerance still satisfies the true bounds.
+        wide = spec.ubg - spec.lbg > 4 * FEAS_TOL
+        self.lbg = np.where(wide, spec.lbg + FEAS_TOL, spec.lbg)
+        self.ubg = np.where(wide, spec.ubg - FEAS_TOL, spec.ubg)
+        Jg = ca.jacobian(spec.g, x)
+        self._oracle = Buffered(
+            ca.Function(
+                "oracle",
+                [x, p],
+                [
+                    spec.r,
+                    ca.densify(ca.jacobian(spec.r, x)),
+                    spec.g,
+                    Jg,
+                    ca.gradient(spec.phi, x),
+                    ca.densify(ca.hessian(spec.phi, x)[0]),
+                ],
+            )
+        )
+        self._merit = Buffered(
+            ca.Function("merit", [x, p], [ca.dot(spec.r, spec.r) + spec.phi, spec.g])
+        )
+        qp = ca.conic(
+            "qp",
+            "daqp",
+            {"h": ca.Sparsity.dense(self.n_x, self.n_x), "a": Jg.sparsity()},
+            {"error_on_fail": False},
+        )
+        # The constraint Jacobian goes from the oracle's output straight into the QP.
+        self._qp = Buffered(qp, {2: self._oracle.res[3]})
+        self.max_iter, self.tol = max_iter, tol
+
+    def _merit_at(self, x: np.ndarray, p: np.ndarray) -> tuple[float, float, float]:
+        """(f, ℓ1 violation, worst violation) at x."""
+        self._merit.args[0][:] = x
+        self._merit.args[1][:] = p
+        self._merit()
+        g = self._merit.res[1]
+        if not self.n_g:
+            return float(self._merit.res[0][0]), 0.0, 0.0
+        v = np.maximum(np.maximum(self.lbg - g, g - self.ubg), 0.0)
+        return float(self._merit.res[0][0]), float(v.sum()), float(v.max())
+
+    def solve(
+        self,
+        x0: np.ndarray,
+        p: np.ndarray,
+        lbx: np.ndarray,
+        ubx: np.ndarray,
+        lam_g0: np.ndarray | None = None,
+    ) -> Result:
+        n = self.n_x
+        x = np.clip(x0, lbx, ubx)
+        lam_g = np.zeros(self.n_g) if lam_g0 is None else lam_g0.copy()
+        o, q = self._oracle, self._qp
+        o.args[1][:] = p
+        for it in range(1, self.max_iter + 1):
+            o.args[0][:] = x
+            o()
+            r, g, gphi = o.res[0], o.res[2], o.res[4]
+            Jr = o.res[1].reshape((self.n_r, n), order="F")
+            H = 2.0 * (Jr.T @ Jr) + o.res[5].reshape((n, n), order="F")
+            H.flat[:: n + 1] += 1e-9
+            grad = 2.0 * (Jr.T @ r) + gphi
+            q.args[0][:] = H.ravel(order="F")
+            q.args[1][:] = grad
+            q.args[3][:] = self.lbg - g
+            q.args[4][:] = self.ubg - g
+            q.args[5][:] = lbx - x
+            q.args[6][:] = ubx - x
+            q.args[9][:] = lam_g
+            try:
+                q()
+            except RuntimeError as e:  # an ill-posed QP is reported by raising
+                return Result(x, lam_g, False, it, f"qp rejected: {e}")
+            stats = q.stats()
+            if not stats["success"]:
+                return Result(x, lam_g, False, it, f"qp failed: {stats['return_status']}")
+            d, lam_g = q.res[0].copy(), q.res[2].copy()
+            if not np.all(np.isfinite(d)):
+                return Result(x, lam_g, False, it, "non-finite step")
+            mu = 1.0 + (float(np.abs(lam_g).max()) if self.n_g else 0.0)
+            f0, viol0, _ = self._merit_at(x, p)
+            m0, slope = f0 + mu * viol0, min(float(grad @ d) - mu * viol0, 0.0)
+            t = 1.0
+            for _ in range(12):
+                f1, viol1, _ = self._merit_at(x + t * d, p)
+                if f1 + mu * viol1 <= m0 + 1e-4 * t * slope:
+                    break
+                t *= 0.5
+            x = np.clip(x + t * d, lbx, ubx)
+            if np.max(np.abs(t * d)) <= self.tol * (1.0 + np.max(np.abs(x))):
+                if self._merit_at(x, p)[2] <= FEAS_TOL:
+                    return Result(x, lam_g, True, it, "converged")
+        ok = self._merit_at(x, p)[2] <= FEAS_TOL
+        return Result(x, lam_g, ok, self.max_iter, "max_iter" if ok else "infeasible at max_iter")

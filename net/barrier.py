@@ -1,0 +1,80 @@
+"""The neighbour barrier: wait for one packet from every neighbour per ADMM round.
+
+Packets are tagged (step, round) and tags are ordered. Receive callbacks `offer`
+packets from zenoh's threads at any time; the control thread `wait`s for one tag at a
+time, in increasing order. What arrives early is kept for its tag; what arrives for a
+tag that has been waited for already is stale. A neighbour missing at the timeout is a
+lost packet: relaxed ADMM then leaves that neighbour's z as it was.
+"""
+
+import threading
+import time
+from typing import Generic, TypeVar
+
+from net.drops import DropCounter
+
+P = TypeVar("P")
+Tag = tuple[int, int]  # (step, round)
+
+
+class NeighbourBarrier(Generic[P]):
+    def __init__(
+        self,
+        neighbours: list[int],
+        timeout: float,
+        drops: DropCounter | None = None,
+        max_pending_tags: int = 64,
+    ) -> None:
+        if timeout < 0:
+            raise ValueError("timeout must be non-negative")
+        self.neighbours = frozenset(neighbours)
+        self.timeout = timeout
+        self.drops = drops or DropCounter()
+        # A neighbour far ahead (or a bug) must not make the buffer grow without bound.
+        self._max_pending_tags = max_pending_tags
+        self._cond = threading.Condition()
+        self._pending: dict[Tag, dict[int, P]] = {}
+        self._done: Tag | None = None  # the last tag waited for
+
+    def offer(self, sender: int, step: int, round: int, payload: P) -> bool:
+        """Hand in a received packet; returns whether it was kept."""
+        tag = (step, round)
+        with self._cond:
+            if sender not in self.neighbours:
+                reason, detail = "stranger", f"packet from {sender}, not a neighbour"
+            elif self._done is not None and tag <= self._done:
+                reason, detail = "stale", f"{tag} from {sender} after {self._done}"
+            elif sender in self._pending.get(tag, {}):
+                reason, detail = "duplicate", f"second packet from {sender} for {tag}"
+            elif tag not in self._pending and len(self._pending) >= self._max_pending_tags:
+                reason, detail = "overflow", f"{tag} from {sender}: {len(self._pending)} pending"
+            else:
+                self._pending.setdefault(tag, {})[sender] = payload
+                self._cond.notify_all()
+                return True
+        self.drops.count(reason, detail)
+        return False
+
+    def wait(self, step: int, round: int, timeout: float | None = None) -> dict[int, P]:
+        """Block until every neighbour's packet for (step, round) is in or the timeout
+        (the barrier's own unless given) has passed; return the packets by sender."""
+        tag = (step, round)
+        deadline = time.monotonic() + (self.timeout if timeout is None else timeout)
+        with self._cond:
+            if self._done is not None and tag <= self._done:
+                raise ValueError(f"waiting for {tag} after {self._done}: tags must increase")
+            skipped = [(t, s) for t in sorted(self._pending) if t < tag for s in self._pending[t]]
+            for t, _ in skipped:
+                self._pending.pop(t, None)
+            while len(self._pending.get(tag, {})) < len(self.neighbours):
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    break
+                self._cond.wait(remaining)
+            got = self._pending.pop(tag, {})
+            self._done = tag
+        for t, sender in skipped:
+            self.drops.count("stale", f"{t} from {sender}, never waited for")
+        for sender in sorted(self.neighbours - got.keys()):
+            self.drops.count("lost", f"nothing from {sender} for {tag}")
+        return got

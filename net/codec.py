@@ -1,0 +1,240 @@
+"""msgpack encoding of the messages, and validation of everything received.
+
+A packet is a msgpack map with one-or-two-letter keys. Float arrays travel as raw
+little-endian float64 bytes (`bin`) next to their explicit shape (`<key>s`), so 13
+coefficients cost 104 bytes plus a few of framing. Nothing from the wire reaches the
+caller unless it passed every check below; everything else raises `Rejected`.
+"""
+
+import math
+import operator
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import msgpack
+import numpy as np
+
+from net import keys
+from net.messages import SCHEMA_VERSION, AdmmMsg, CmdMsg, Message, MetricsMsg, StateMsg
+from net.rejected import Rejected
+
+__all__ = ["Decoder", "Rejected", "encode"]
+
+_ARRAY = np.ndarray
+_WIRE_DTYPE = np.dtype("<f8")
+# Slack above the largest array payload for header, keys and shapes; a real command
+# packet has about 80 bytes of them.
+_HEADER_ALLOWANCE = 256
+
+
+@dataclass(frozen=True)
+class _Field:
+    attr: str
+    wire: str
+    kind: type  # int, float, bool or np.ndarray
+
+
+@dataclass(frozen=True)
+class _Schema:
+    cls: type
+    tag: str
+    fields: tuple[_Field, ...]
+    key_ids: tuple[str, ...]  # the attributes that must equal the ids in the key
+
+    def wire_keys(self) -> set[str]:
+        names = {"v", "T"}
+        for f in self.fields:
+            names.add(f.wire)
+            if f.kind is _ARRAY:
+                names.add(f.wire + "s")
+        return names
+
+
+_STATE = _Schema(
+    StateMsg,
+    "state",
+    (
+        _Field("step", "k", int),
+        _Field("t", "t", float),
+        _Field("vehicle", "i", int),
+        _Field("x", "x", _ARRAY),
+    ),
+    ("vehicle",),
+)
+_ADMM = _Schema(
+    AdmmMsg,
+    "admm",
+    (
+        _Field("step", "k", int),
+        _Field("round", "r", int),
+        _Field("sender", "i", int),
+        _Field("receiver", "j", int),
+        _Field("w", "w", _ARRAY),
+    ),
+    ("sender", "receiver"),
+)
+_CMD = _Schema(
+    CmdMsg,
+    "cmd",
+    (
+        _Field("step", "k", int),
+        _Field("t0", "t", float),
+        _Field("sender", "i", int),
+        _Field("degree", "d", int),
+        _Field("horizon", "h", float),
+        _Field("y", "y", _ARRAY),
+        _Field("s", "s", _ARRAY),
+        _Field("fallback", "f", bool),
+    ),
+    ("sender",),
+)
+_METRICS = _Schema(
+    MetricsMsg,
+    "metrics",
+    (
+        _Field("step", "k", int),
+        _Field("sender", "i", int),
+        _Field("solve_ms", "sm", float),
+        _Field("barrier_ms", "bm", float),
+        _Field("bytes_sent", "bs", int),
+        _Field("fallbacks", "fb", int),
+        _Field("dropped", "dr", int),
+    ),
+    ("sender",),
+)
+_BY_CLASS = {s.cls: s for s in (_STATE, _ADMM, _CMD, _METRICS)}
+# A plan for the logger is the same spline the plant gets as a command.
+_BY_KIND = {
+    keys.Kind.STATE: _STATE,
+    keys.Kind.ADMM: _ADMM,
+    keys.Kind.CMD: _CMD,
+    keys.Kind.PLAN: _CMD,
+    keys.Kind.METRICS: _METRICS,
+}
+_TO_WIRE: dict[type, Callable[[object], object]] = {
+    int: operator.index,  # refuses floats instead of truncating them
+    float: float,
+    bool: bool,
+}
+
+
+def encode(msg: Message) -> bytes:
+    schema = _BY_CLASS[type(msg)]
+    out: dict[str, object] = {"v": SCHEMA_VERSION, "T": schema.tag}
+    for f in schema.fields:
+        value = getattr(msg, f.attr)
+        if f.kind is _ARRAY:
+            a = np.ascontiguousarray(value, dtype=_WIRE_DTYPE)
+            out[f.wire] = a.tobytes()
+            out[f.wire + "s"] = list(a.shape)
+        else:
+            out[f.wire] = _TO_WIRE[f.kind](value)
+    return msgpack.packb(out, use_bin_type=True)
+
+
+class Decoder:
+    """Decodes packets for a receiver that expects n_q outputs, n spline coefficients and
+    n_x state entries; anything else is rejected."""
+
+    def __init__(self, n_q: int, n: int, n_x: int) -> None:
+        if min(n_q, n, n_x) < 1:
+            raise ValueError("n_q, n and n_x must be positive")
+        self.n = n
+        self._shapes = {"x": (n_x,), "w": (n,), "y": (n_q, n), "s": (n,)}
+        biggest_array = _WIRE_DTYPE.itemsize * max(n_q * n, n_x)
+        self.max_packet = _HEADER_ALLOWANCE + _WIRE_DTYPE.itemsize * max(n_q * n + n, n_x)
+        # Bounds that msgpack enforces while parsing, before it allocates anything.
+        self._limits = {
+            "max_bin_len": biggest_array,
+            "max_str_len": 16,  # the longest type tag is 7 characters
+            "max_array_len": 2,  # only shapes are arrays, at most 2-D
+            "max_map_len": 16,  # a command has 12 entries
+            "max_ext_len": 0,
+        }
+
+    def decode(self, key: str, payload: bytes, current_step: int) -> Message:
+        """Validate a packet that arrived on `key`; packets for steps before
+        `current_step` are stale. Raises Rejected on anything but a valid message."""
+        if len(payload) > self.max_packet:
+            raise Rejected("size", f"{len(payload)} bytes > {self.max_packet}")
+        parsed = keys.parse(key)
+        schema = _BY_KIND.get(parsed.kind)
+        if schema is None:
+            raise Rejected("key", f"{parsed.kind} keys carry no messages")
+        obj = self._unpack(payload)
+        self._check_header(obj, schema)
+        values = {f.attr: self._field(obj, f) for f in schema.fields}
+        self._check_values(schema, values)
+        for attr, expected in zip(schema.key_ids, parsed.ids, strict=True):
+            if values[attr] != expected:
+                raise Rejected("sender", f"{attr}={values[attr]} on key {key!r}")
+        if values["step"] < current_step:
+            raise Rejected("stale", f"step {values['step']} < current {current_step}")
+        return schema.cls(**values)
+
+    def _unpack(self, payload: bytes) -> dict:
+        try:
+            obj = msgpack.unpackb(payload, raw=False, strict_map_key=True, **self._limits)
+        except ValueError as e:  # msgpack's own errors and UnicodeDecodeError derive from it
+            raise Rejected("malformed", f"{type(e).__name__}: {e}") from None
+        if not isinstance(obj, dict):
+            raise Rejected("malformed", f"not a map but {type(obj).__name__}")
+        return obj
+
+    @staticmethod
+    def _check_header(obj: dict, schema: _Schema) -> None:
+        # The version goes first: another version may legitimately have other fields.
+        version = obj.get("v")
+        if type(version) is not int or version != SCHEMA_VERSION:
+            raise Rejected("version", f"{version!r} != {SCHEMA_VERSION}")
+        tag = obj.get("T")
+        if tag != schema.tag:
+            raise Rejected("type", f"message type {tag!r} on a {schema.tag} key")
+        expected = schema.wire_keys()
+        if missing := expected - obj.keys():
+            raise Rejected("field", f"missing {sorted(missing)}")
+        if unexpected := obj.keys() - expected:
+            raise Rejected("field", f"unexpected {sorted(unexpected)}")
+
+    def _field(self, obj: dict, f: _Field) -> object:
+        if f.kind is _ARRAY:
+            return self._array(obj, f)
+        raw = obj[f.wire]
+        # bool is an int subclass in Python: exact type checks keep True out of a step.
+        if f.kind is float and type(raw) in (float, int):
+            value = float(raw)
+            if not math.isfinite(value):
+                raise Rejected("nonfinite", f"{f.attr}={value}")
+            return value
+        if type(raw) is not f.kind:
+            raise Rejected("type", f"{f.attr} must be {f.kind.__name__}, not {type(raw).__name__}")
+        return raw
+
+    def _array(self, obj: dict, f: _Field) -> np.ndarray:
+        data, shape = obj[f.wire], obj[f.wire + "s"]
+        if type(data) is not bytes:
+            raise Rejected("type", f"{f.attr} must be bin, not {type(data).__name__}")
+        if type(shape) is not list or not all(type(d) is int for d in shape):
+            raise Rejected("type", f"shape of {f.attr} must be a list of int")
+        expected = self._shapes[f.attr]
+        if tuple(shape) != expected:
+            raise Rejected("shape", f"{f.attr} is {tuple(shape)}, expected {expected}")
+        if len(data) != _WIRE_DTYPE.itemsize * math.prod(expected):
+            raise Rejected("shape", f"{f.attr} has {len(data)} bytes for shape {expected}")
+        # A native-order copy: writable, and independent of the received buffer.
+        a = np.frombuffer(data, dtype=_WIRE_DTYPE).reshape(expected).astype(np.float64)
+        if not np.isfinite(a).all():
+            raise Rejected("nonfinite", f"{f.attr} has NaN or inf")
+        return a
+
+    def _check_values(self, schema: _Schema, values: dict[str, object]) -> None:
+        for f in schema.fields:
+            if f.kind is int and values[f.attr] < 0:
+                raise Rejected("value", f"{f.attr}={values[f.attr]} < 0")
+        if schema is _CMD:
+            if values["horizon"] <= 0:
+                raise Rejected("value", f"horizon={values['horizon']} <= 0")
+            if values["degree"] >= self.n:
+                raise Rejected(
+                    "value", f"degree {values['degree']} needs more than {self.n} coefficients"
+                )

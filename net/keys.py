@@ -1,0 +1,135 @@
+"""Key expressions of one fleet, built and parsed in one place.
+
+Every key lives under `flotilla/<fleet>/`, so that fleets sharing a Zenoh network never
+see each other's traffic and a logger can take everything of one fleet with `/**`.
+"""
+
+import operator
+import re
+from dataclasses import dataclass
+from enum import StrEnum
+
+from net.rejected import Rejected
+
+ROOT = "flotilla"
+ROLES = ("agent", "plant", "logger")
+
+# Fleet names become key chunks: no slashes, no wildcards, nothing zenoh treats specially.
+_FLEET = re.compile(r"[A-Za-z0-9_.\-]+")
+# Canonical decimals only, so that one id has exactly one key (a sender check on "01" vs
+# "1" would otherwise be ambiguous).
+_ID = re.compile(r"0|[1-9][0-9]{0,8}")
+
+
+class Kind(StrEnum):
+    STATE = "state"  # plant → agent i
+    ADMM = "admm"  # agent i → agent j
+    CMD = "cmd"  # agent i → plant
+    PLAN = "plan"  # agent i → logger
+    METRICS = "metrics"  # agent i → logger
+    ALIVE = "alive"  # liveliness token of a role's process i
+
+
+# How many ids follow the kind chunk in a key.
+_ARITY = {
+    Kind.STATE: 1,
+    Kind.ADMM: 2,
+    Kind.CMD: 1,
+    Kind.PLAN: 1,
+    Kind.METRICS: 1,
+    Kind.ALIVE: 1,
+}
+
+
+@dataclass(frozen=True)
+class ParsedKey:
+    fleet: str
+    kind: Kind
+    ids: tuple[int, ...]
+    role: str | None = None  # only for Kind.ALIVE
+
+
+def prefix(fleet: str) -> str:
+    if not _FLEET.fullmatch(fleet):
+        raise ValueError(f"fleet name {fleet!r} must match {_FLEET.pattern}")
+    return f"{ROOT}/{fleet}"
+
+
+def _id(i: int) -> str:
+    # operator.index takes numpy integers (ids often come from graph arrays) but no floats.
+    try:
+        text = str(operator.index(i))
+    except TypeError:
+        text = ""
+    if isinstance(i, bool) or not _ID.fullmatch(text):
+        raise ValueError(f"id {i!r} must be a non-negative int below 10**9")
+    return text
+
+
+def _role(role: str) -> str:
+    if role not in ROLES:
+        raise ValueError(f"role {role!r} is not one of {ROLES}")
+    return role
+
+
+def state(fleet: str, i: int) -> str:
+    return f"{prefix(fleet)}/{Kind.STATE}/{_id(i)}"
+
+
+def admm(fleet: str, i: int, j: int) -> str:
+    return f"{prefix(fleet)}/{Kind.ADMM}/{_id(i)}/{_id(j)}"
+
+
+def admm_inbox(fleet: str, j: int) -> str:
+    """Everything any agent sends to agent j."""
+    return f"{prefix(fleet)}/{Kind.ADMM}/*/{_id(j)}"
+
+
+def cmd(fleet: str, i: int) -> str:
+    return f"{prefix(fleet)}/{Kind.CMD}/{_id(i)}"
+
+
+def plan(fleet: str, i: int) -> str:
+    return f"{prefix(fleet)}/{Kind.PLAN}/{_id(i)}"
+
+
+def metrics(fleet: str, i: int) -> str:
+    return f"{prefix(fleet)}/{Kind.METRICS}/{_id(i)}"
+
+
+def every(fleet: str, kind: Kind) -> str:
+    """All keys of one kind in the fleet, e.g. every agent's command for the plant."""
+    return f"{prefix(fleet)}/{Kind(kind)}/**"
+
+
+def member(role: str, i: int) -> str:
+    """The name a process goes by in membership: `<role>/<i>`."""
+    return f"{_role(role)}/{_id(i)}"
+
+
+def alive(fleet: str, role: str, i: int) -> str:
+    return f"{prefix(fleet)}/{Kind.ALIVE}/{member(role, i)}"
+
+
+def alive_all(fleet: str) -> str:
+    return f"{prefix(fleet)}/{Kind.ALIVE}/**"
+
+
+def parse(key: str) -> ParsedKey:
+    """Split a received concrete key into fleet, kind and ids; raise Rejected("key")."""
+    chunks = key.split("/")
+    if len(chunks) < 4 or chunks[0] != ROOT or not _FLEET.fullmatch(chunks[1]):
+        raise Rejected("key", f"{key!r} is not under {ROOT}/<fleet>/")
+    fleet, kind_chunk, rest = chunks[1], chunks[2], chunks[3:]
+    try:
+        kind = Kind(kind_chunk)
+    except ValueError:
+        raise Rejected("key", f"{key!r} has unknown kind {kind_chunk!r}") from None
+    role = None
+    if kind is Kind.ALIVE:
+        role, rest = rest[0], rest[1:]
+        if role not in ROLES:
+            raise Rejected("key", f"{key!r} has unknown role {role!r}")
+    if len(rest) != _ARITY[kind] or not all(_ID.fullmatch(c) for c in rest):
+        raise Rejected("key", f"{key!r} needs {_ARITY[kind]} canonical id(s) after {kind}")
+    return ParsedKey(fleet, kind, tuple(int(c) for c in rest), role)

@@ -1,0 +1,58 @@
+"""Who is up, from liveliness tokens `<prefix>/alive/<role>/<i>`.
+
+A put right after a session opens can be lost before routes to its subscribers exist,
+so a process gates its first round on the liveliness of the peers it needs. Tokens
+vanish when their process closes or dies, so the same view tells who has gone.
+"""
+
+import threading
+import time
+
+from net import keys
+from net.bus import Bus
+from net.drops import DropCounter
+from net.rejected import Rejected
+
+
+class Membership:
+    """The live members of one fleet, named `<role>/<i>` (see `keys.member`)."""
+
+    def __init__(self, bus: Bus, prefix: str, drops: DropCounter | None = None) -> None:
+        self.prefix = prefix
+        self.drops = drops or DropCounter()
+        self._cond = threading.Condition()
+        self._alive: set[str] = set()
+        # Last: with history, the in-memory bus reports existing tokens right here.
+        self._watch = bus.watch_alive(f"{prefix}/{keys.Kind.ALIVE}/**", self._on_change)
+
+    def _on_change(self, key: str, alive: bool) -> None:
+        try:
+            parsed = keys.parse(key)
+        except Rejected as e:
+            self.drops.count(e.reason, e.detail)
+            return
+        name = keys.member(parsed.role, parsed.ids[0])
+        with self._cond:
+            if alive:
+                self._alive.add(name)
+            else:
+                self._alive.discard(name)
+            self._cond.notify_all()
+
+    def alive(self) -> set[str]:
+        with self._cond:
+            return set(self._alive)
+
+    def wait_for(self, expected: set[str], timeout: float) -> bool:
+        """Block until every member in `expected` is alive; False if the timeout came first."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while not expected <= self._alive:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return False
+                self._cond.wait(remaining)
+            return True
+
+    def close(self) -> None:
+        self._watch.undeclare()

@@ -1,0 +1,68 @@
+"""The messages that cross the wire, as plain data.
+
+Arrays make the generated `__eq__` meaningless (elementwise truth), so messages compare
+by identity; compare their fields instead.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+# Bump on any change of fields, their meaning or their encoding: receivers drop
+# packets of any other version instead of misreading them.
+SCHEMA_VERSION = 1
+
+
+@dataclass(frozen=True, eq=False)
+class StateMsg:
+    """Measured state of one vehicle at t_k, plant → that vehicle's agent."""
+
+    step: int
+    t: float
+    vehicle: int
+    x: np.ndarray  # (n_x,)
+
+
+@dataclass(frozen=True, eq=False)
+class AdmmMsg:
+    """w_{sender→receiver} = 2ρ s_sender − z_sender[receiver] for ADMM round `round` of `step`."""
+
+    step: int
+    round: int
+    sender: int
+    receiver: int
+    w: np.ndarray  # (n,) spline coefficients
+
+
+@dataclass(frozen=True, eq=False)
+class CmdMsg:
+    """The planned output spline that the vehicle's autopilot executes from t0 on.
+
+    Knots are clamped and uniform on [0, horizon] relative to t0, so degree, horizon and
+    the coefficient count n define them. Also published as the agent's plan for the logger.
+    """
+
+    step: int
+    t0: float
+    sender: int
+    degree: int
+    horizon: float
+    y: np.ndarray  # (n_q, n) output spline coefficients
+    s: np.ndarray  # (n,) path-parameter spline coefficients
+    fallback: bool  # the solver failed and this is the shifted previous plan
+
+
+@dataclass(frozen=True, eq=False)
+class MetricsMsg:
+    """One step's cost of being agent `sender`, for the logger."""
+
+    step: int
+    sender: int
+    solve_ms: float
+    barrier_ms: float
+    bytes_sent: int
+    fallbacks: int
+    dropped: int
+
+
+Message = StateMsg | AdmmMsg | CmdMsg | MetricsMsg

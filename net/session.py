@@ -1,0 +1,55 @@
+"""Opening a Zenoh session from a small, explicit configuration."""
+
+import json
+from dataclasses import dataclass, field
+from typing import Literal
+
+import zenoh
+
+Mode = Literal["peer", "client", "router"]
+_MODES = ("peer", "client", "router")
+
+
+@dataclass
+class ZenohConfig:
+    """Where a process listens and whom it connects to.
+
+    The default listens on an ephemeral loopback port: nothing leaves the machine unless
+    an endpoint says so, and a peer found through gossip advertises the port it got.
+    """
+
+    mode: Mode = "peer"
+    listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:0"])
+    connect: list[str] = field(default_factory=list)
+    multicast: bool = False
+
+    def __post_init__(self) -> None:
+        if self.mode not in _MODES:
+            raise ValueError(f"mode {self.mode!r} is not one of {_MODES}")
+        for endpoint in [*self.listen, *self.connect]:
+            if "/" not in endpoint:
+                raise ValueError(f"endpoint {endpoint!r} needs a protocol, e.g. tcp/127.0.0.1:7447")
+        if self.mode == "client" and not self.connect:
+            raise ValueError("a client needs a router to connect to")
+
+    def to_json(self) -> dict:
+        scouting: dict = {
+            "multicast": {"enabled": self.multicast},
+            # Gossip stays on: peers do not forward for each other, so without it two
+            # peers that only know a third never meet.
+            "gossip": {"enabled": True},
+        }
+        if not self.multicast:
+            # Opening waits this long for scouting answers (0.5 s in router mode); with
+            # explicit endpoints only there is nothing to wait for.
+            scouting["delay"] = 0
+        return {
+            "mode": self.mode,
+            "listen": {"endpoints": list(self.listen)},
+            "connect": {"endpoints": list(self.connect)},
+            "scouting": scouting,
+        }
+
+
+def open_session(cfg: ZenohConfig) -> zenoh.Session:
+    return zenoh.open(zenoh.Config.from_json5(json.dumps(cfg.to_json())))

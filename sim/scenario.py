@@ -1,0 +1,303 @@
+"""The scenario: one TOML file that every process reads, its schema defined once.
+
+The tables map onto dataclasses (the controller's in agents.config, the world's
+here). The loader rejects unknown keys, wrong types and impossible values with a
+message that names the field, and applies `--set table.key=value` overrides first.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path as FilePath
+
+import numpy as np
+
+from agents.config import (
+    AdmmConfig,
+    ControllerConfig,
+    CostConfig,
+    FormationConfig,
+    GraphConfig,
+    HorizonConfig,
+    MarineModel,
+    PathConfig,
+    SolverConfig,
+    UnicycleModel,
+)
+from agents.formation import edges, offsets
+from agents.paths import make_path
+
+SCENARIO_DIR = FilePath(__file__).parent / "scenarios"
+
+
+class ScenarioError(ValueError):
+    """A scenario file or override that cannot be run; the message names the field."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    name: str = "scenario"
+    vehicle: str = "marine"  # marine | unicycle
+    fleet: str = "default"  # the fleet's key prefix on the wire
+    duration: float = 200.0  # simulated seconds
+    s_init: float = 0.0  # s(0)
+
+
+@dataclass(frozen=True)
+class LauvConfig:
+    """Coefficients of the 3-DOF model (31); `source` says where each comes from."""
+
+    m11: float = 0.0
+    m22: float = 0.0
+    m33: float = 0.0
+    d11: float = 0.0
+    d22: float = 0.0
+    d33: float = 0.0
+    source: str = ""
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Integration of the plant: RK4 with at least `min_substeps` per MPC step and
+    substeps no longer than `max_substep` seconds; autopilot feedback gains."""
+
+    min_substeps: int = 20
+    max_substep: float = 0.05
+    kp: float = 0.0
+    kd: float = 0.0
+
+
+@dataclass(frozen=True)
+class InitialConfig:
+    """Initial poses: positions (N × 2, of the body origin), headings (rad), surge speeds."""
+
+    positions: list[list[float]] = field(default_factory=list)
+    headings: list[float] = field(default_factory=list)
+    speeds: list[float] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    run: RunConfig = field(default_factory=RunConfig)
+    horizon: HorizonConfig = field(default_factory=HorizonConfig)
+    cost: CostConfig = field(default_factory=CostConfig)
+    admm: AdmmConfig = field(default_factory=AdmmConfig)
+    solver: SolverConfig = field(default_factory=SolverConfig)
+    path: PathConfig = field(default_factory=PathConfig)
+    formation: FormationConfig = field(default_factory=FormationConfig)
+    graph: GraphConfig = field(default_factory=GraphConfig)
+    marine: MarineModel = field(default_factory=MarineModel)
+    lauv: LauvConfig = field(default_factory=LauvConfig)
+    unicycle: UnicycleModel = field(default_factory=UnicycleModel)
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    initial: InitialConfig = field(default_factory=InitialConfig)
+
+    @property
+    def controller(self) -> ControllerConfig:
+        return ControllerConfig(
+            vehicle=self.run.vehicle,
+            horizon=self.horizon,
+            cost=self.cost,
+            admm=self.admm,
+            solver=self.solver,
+            path=self.path,
+            formation=self.formation,
+            graph=self.graph,
+            marine=self.marine,
+            unicycle=self.unicycle,
+        )
+
+    @property
+    def vehicles(self) -> int:
+        return self.formation.vehicles
+
+    @property
+    def substeps(self) -> int:
+        h = self.horizon.dt
+        return max(self.plant.min_substeps, int(np.ceil(h / self.plant.max_substep - 1e-9)))
+
+
+def resolve(name_or_path: str) -> FilePath:
+    """A shipped scenario by name (`marine`, `unicycle`, ...) or a path to a TOML file."""
+    p = FilePath(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        return p
+    shipped = SCENARIO_DIR / f"{name_or_path}.toml"
+    if shipped.exists():
+        return shipped
+    names = ", ".join(sorted(f.stem for f in SCENARIO_DIR.glob("*.toml")))
+    raise ScenarioError(f"scenario {name_or_path!r}: no such file or shipped scenario ({names})")
+
+
+def load(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()) -> Scenario:
+    """Read, override, type-check and validate a scenario."""
+    path = resolve(name_or_path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as e:
+        raise ScenarioError(f"scenario {path}: cannot read: {e}") from e
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"scenario {path}: not valid TOML: {e}") from e
+    for item in overrides:
+        apply_override(data, item)
+    try:
+        scn = build(Scenario, data, "")
+        check(scn)
+    except ScenarioError as e:
+        raise ScenarioError(f"scenario {path}: {e}") from None
+    return scn
+
+
+def apply_override(data: dict, item: str) -> None:
+    """`table.key=value`, value in TOML syntax (bare words are taken as strings)."""
+    key, sep, raw = item.partition("=")
+    if not sep or not key.strip():
+        raise ScenarioError(f"--set {item!r}: expected key=value, e.g. horizon.dt=0.5")
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    *tables, last = key.strip().split(".")
+    node = data
+    for t in tables:
+        node = node.setdefault(t, {})
+        if not isinstance(node, dict):
+            raise ScenarioError(f"--set {item!r}: {t!r} is not a table")
+    node[last] = value
+
+
+def build(cls: type, data: object, where: str):
+    """Instantiate dataclass `cls` from a TOML table, checking keys and types."""
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{where or 'scenario'}: expected a table, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in names:
+            raise ScenarioError(
+                f"{_join(where, key)}: unknown key (known: {', '.join(sorted(names))})"
+            )
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name in data:
+            kwargs[f.name] = _typed(hints[f.name], data[f.name], _join(where, f.name))
+    return cls(**kwargs)
+
+
+def _join(where: str, key: str) -> str:
+    return f"{where}.{key}" if where else key
+
+
+def _typed(tp, value, where: str):
+    if dataclasses.is_dataclass(tp):
+        return build(tp, value, where)
+    origin = typing.get_origin(tp)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ScenarioError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ScenarioError(f"{where}: expected a string, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if origin is list:
+        if not isinstance(value, list):
+            raise ScenarioError(f"{where}: expected a list, got {value!r}")
+        (item,) = typing.get_args(tp)
+        return [_typed(item, v, f"{where}[{k}]") for k, v in enumerate(value)]
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ScenarioError(f"{where}: expected a table, got {value!r}")
+        return dict(value)
+    if origin in (typing.Union, types.UnionType):
+        raise TypeError(f"{where}: union types are not part of the schema")
+    raise TypeError(f"{where}: unsupported schema type {tp}")
+
+
+def check(s: Scenario) -> None:
+    """Values that cannot be run, each named by its field."""
+    h, c, a = s.horizon, s.cost, s.admm
+
+    def need(ok: bool, where: str, msg: str) -> None:
+        if not ok:
+            raise ScenarioError(f"{where}: {msg}")
+
+    need(s.run.vehicle in ("marine", "unicycle"), "run.vehicle", "must be marine or unicycle")
+    need(s.run.duration > 0, "run.duration", "must be positive")
+    need(h.T > 0, "horizon.T", "must be positive")
+    need(0 < h.dt < h.T, "horizon.dt", f"must lie in (0, horizon.T = {h.T})")
+    need(1 <= h.degree <= 5, "horizon.degree", "must lie in [1, 5]")
+    need(h.breakpoints >= 2, "horizon.breakpoints", "must be at least 2")
+    need(h.m >= 1, "horizon.m", "must be at least 1")
+    need(h.quadrature_nodes >= 1, "horizon.quadrature_nodes", "must be at least 1")
+    need(c.U_d > 0, "cost.U_d", "must be positive")
+    need(
+        h.s_T >= c.U_d * h.T,
+        "horizon.s_T",
+        f"must be at least cost.U_d * horizon.T = {c.U_d * h.T:g} (the window of (23))",
+    )
+    Q = np.asarray(c.Q_p, float)
+    need(Q.shape == (2, 2), "cost.Q_p", f"must be 2 x 2, got shape {Q.shape}")
+    need(
+        np.allclose(Q, Q.T) and np.linalg.eigvalsh(Q).min() >= 0,
+        "cost.Q_p",
+        "must be symmetric positive semidefinite",
+    )
+    need(c.Q_s >= 0, "cost.Q_s", "must not be negative")
+    need(a.rho > 0, "admm.rho", "must be positive")
+    need(0 < a.alpha < 1, "admm.alpha", "must lie in (0, 1)")
+    need(a.K_init >= 0, "admm.K_init", "must not be negative")
+    need(
+        s.solver.plugin in ("gauss-newton", "ipopt"),
+        "solver.plugin",
+        "must be gauss-newton or ipopt",
+    )
+    need(s.solver.max_iter >= 1, "solver.max_iter", "must be at least 1")
+    need(s.solver.tol > 0, "solver.tol", "must be positive")
+    try:
+        make_path(s.path.kind, **s.path.params)
+    except (TypeError, ValueError) as e:
+        raise ScenarioError(f"path: {e}") from None
+    try:
+        offs = offsets(s.formation)
+        edges(s.graph, offs)
+    except ValueError as e:
+        raise ScenarioError(str(e)) from None
+    u = s.unicycle
+    need(u.u1_min < u.u1_max, "unicycle.u1_min", "must be below unicycle.u1_max")
+    need(u.u2_min < u.u2_max, "unicycle.u2_min", "must be below unicycle.u2_max")
+    need(s.marine.L > 0, "marine.L", "must be positive")
+    need(len(s.marine.current) == 2, "marine.current", "must be [V_x, V_y]")
+    if s.run.vehicle == "marine":
+        lv = s.lauv
+        masses = (lv.m11, lv.m22, lv.m33)
+        need(min(masses) > 0, "lauv", "m11, m22 and m33 must be positive")
+        need(min(lv.d11, lv.d22, lv.d33) >= 0, "lauv", "damping must not be negative")
+    need(s.plant.min_substeps >= 1, "plant.min_substeps", "must be at least 1")
+    need(s.plant.max_substep > 0, "plant.max_substep", "must be positive")
+    n = s.vehicles
+    ini = s.initial
+    need(
+        len(ini.positions) == n and all(len(p) == 2 for p in ini.positions),
+        "initial.positions",
+        f"need {n} pairs [x, y], one per vehicle",
+    )
+    need(len(ini.headings) == n, "initial.headings", f"need {n} headings")
+    need(len(ini.speeds) in (0, n), "initial.speeds", f"need {n} speeds or none")
+    need(
+        all(np.isfinite(v) for p in ini.positions for v in p) and all(np.isfinite(ini.headings)),
+        "initial",
+        "values must be finite",
+    )

@@ -1,0 +1,65 @@
+"""Figures like the paper's Figs. 4 and 5 render to non-blank PNG files."""
+
+import pathlib
+
+import numpy as np
+import pytest
+from matplotlib.image import imread
+
+from agents.paths import CirclePath, Path, SinePath
+from sim.figures import plot_errors, plot_plane
+
+# Corners and edge midpoints of an equilateral triangle of side 20 m, about its centroid.
+_ANGLES = np.array([0.0, 2 * np.pi / 3, 4 * np.pi / 3])
+_CORNERS = 20.0 / np.sqrt(3.0) * np.stack([np.cos(_ANGLES), np.sin(_ANGLES)], axis=-1)
+_MIDPOINTS = 0.5 * (_CORNERS + np.roll(_CORNERS, -1, axis=0))
+# Round the perimeter, so that the index-order polygon is the triangle's outline.
+OFFSETS = np.stack([_CORNERS, _MIDPOINTS], axis=1).reshape(-1, 2)
+
+
+def formation_run(path: Path, K: int = 120) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Desired positions (9) along s = t, and vehicles that converge onto them."""
+    t = np.linspace(0.0, 120.0, K)
+    q_d = path.position(t)[:, None, :] + np.einsum("kab,nb->kna", path.rotation(t), OFFSETS)
+    start_error = np.random.default_rng(0).normal(scale=8.0, size=(1, len(OFFSETS), 2))
+    q = q_d + start_error * np.exp(-t / 20.0)[:, None, None]
+    return t, q, q_d
+
+
+def assert_image(out: pathlib.Path) -> None:
+    assert out.is_file()
+    assert out.stat().st_size > 0
+    pixels = imread(out)
+    assert pixels.ndim == 3
+    assert float(np.std(pixels)) > 0.0
+
+
+@pytest.mark.parametrize("path", [SinePath(), CirclePath(center=(0.0, 40.0), radius=40.0)])
+def test_plot_plane_writes_a_picture(path: Path, tmp_path: pathlib.Path) -> None:
+    _, q, q_d = formation_run(path)
+    out = tmp_path / "plane.png"
+    plot_plane(path, q, q_d, out, title="formation", snapshots=4)
+    assert_image(out)
+
+
+def test_plot_plane_with_explicit_s_range(tmp_path: pathlib.Path) -> None:
+    path = SinePath()
+    _, q, q_d = formation_run(path)
+    out = tmp_path / "sub" / "plane.png"
+    plot_plane(path, q, q_d, out, s_range=(-20.0, 140.0), snapshots=0)
+    assert_image(out)
+
+
+def test_plot_plane_rejects_mismatched_shapes(tmp_path: pathlib.Path) -> None:
+    _, q, q_d = formation_run(SinePath())
+    with pytest.raises(ValueError, match="shape"):
+        plot_plane(SinePath(), q, q_d[:, :3], tmp_path / "bad.png")
+
+
+@pytest.mark.parametrize("log", [False, True])
+def test_plot_errors_writes_a_picture(log: bool, tmp_path: pathlib.Path) -> None:
+    t, q, q_d = formation_run(SinePath())
+    err = np.linalg.norm(q - q_d, axis=-1)
+    out = tmp_path / "errors.png"
+    plot_errors(t, err, out, title="path errors", t_max=50.0, log=log)
+    assert_image(out)
