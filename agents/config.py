@@ -20,6 +20,8 @@ class HorizonConfig:
     m: int = 5  # degree of the local path polynomials (21)-(22)
     s_T: float = 75.0  # length of the path window of (21)-(23)
     quadrature_nodes: int = 8  # Gauss–Legendre nodes per knot interval for (16a)
+    fit_nodes: int = 24  # Chebyshev nodes of the local path fit
+    fit_weight_length: float = 5.0  # ℓ of the fit's weights 1/(1 + σ/ℓ)² (agents.paths)
 
 
 @dataclass(frozen=True)

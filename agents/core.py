@@ -80,7 +80,7 @@ class AgentCore:
         self.flat = self.problem.flat
         basis = self.flat.basis
         h = cfg.horizon
-        self.fit = LocalFit(h.s_T, h.m)
+        self.fit = LocalFit(h.s_T, h.m, h.fit_nodes, h.fit_weight_length)
         self.shift = basis.shift_map(h.dt)
         self.s_at_dt = basis.matrix(np.array([h.dt]))[0]
         self.Q_p = np.asarray(cfg.cost.Q_p, float)

@@ -392,9 +392,16 @@ class LocalFit:
     built on the coefficients well conditioned. The fit is least squares on
     Chebyshev nodes, which avoids the Runge oscillation of equispaced samples; the
     nodes and the pseudo-inverse depend only on s_T and m and are computed once.
+
+    `weight_length` ℓ weights the least squares by 1/(1 + σ/ℓ)²: the vehicle flies
+    the start of the window in the next step, while the far end only shapes a plan
+    that is made again. Uniform weights (ℓ = ∞) leave the fit error of a degree-5
+    polynomial over 75 m of the sine path (30), about 1 cm, at σ = 0 as well.
     """
 
-    def __init__(self, s_T: float, m: int, n_nodes: int | None = None) -> None:
+    def __init__(
+        self, s_T: float, m: int, n_nodes: int | None = None, weight_length: float = math.inf
+    ) -> None:
         if not s_T > 0.0:
             raise ValueError(f"s_T must be > 0, got {s_T}")
         if m < 0:
@@ -406,8 +413,11 @@ class LocalFit:
         self.m = m
         # Chebyshev points of the first kind mapped to [0, s_T], ascending.
         self.nodes = 0.5 * self.s_T * (1.0 - np.cos((2 * np.arange(n) + 1) * np.pi / (2 * n)))
+        if not weight_length > 0.0:
+            raise ValueError(f"weight_length must be > 0, got {weight_length}")
         vander = np.vander(self.nodes / self.s_T, m + 1, increasing=True)
-        self._pinv = np.linalg.pinv(vander)
+        sw = (1.0 / (1.0 + self.nodes / weight_length))[:, None]
+        self._pinv = np.linalg.pinv(sw * vander) * sw.T
 
     def __call__(self, path: Path, s0: float) -> tuple[np.ndarray, np.ndarray]:
         """Return (P, R): P shape (m+1, 2), R shape (m+1, 2, 2) with

@@ -194,14 +194,18 @@ class CentralProblem:
         self.n_y = 2 * n
         self.n_x = N * self.n_y + n
         x = ca.SX.sym("x", self.n_x)
-        p = ca.SX.sym("p", N * 2 * (m + 1) + 3 + 1)
+        # Parameters: each vehicle's q_d polynomial, then each one's √Q_p (the problem
+        # frames differ per vehicle), then s(t).
+        nc = 2 * (m + 1)
+        p = ca.SX.sym("p", N * (nc + 3) + 1)
         S = x[N * self.n_y :]
-        Qh, s0 = p[N * 2 * (m + 1) : N * 2 * (m + 1) + 3], p[-1]
+        s0 = p[-1]
         residual = TrackingResidual(self.flat, self.cfg)
         rs, phi, gs, lbg, ubg = [], 0, [], [], []
         for i in range(N):
             Y = ca.reshape(x[i * self.n_y : (i + 1) * self.n_y], n, 2)
-            C = ca.reshape(p[i * 2 * (m + 1) : (i + 1) * 2 * (m + 1)], m + 1, 2)
+            C = ca.reshape(p[i * nc : (i + 1) * nc], m + 1, 2)
+            Qh = p[N * nc + 3 * i : N * nc + 3 * i + 3]
             r, phi_speed = residual(Y, S, C, Qh, s0)
             rs.append(r)
             phi += phi_speed

@@ -242,6 +242,8 @@ def check(s: Scenario) -> None:
     need(h.breakpoints >= 2, "horizon.breakpoints", "must be at least 2")
     need(h.m >= 1, "horizon.m", "must be at least 1")
     need(h.quadrature_nodes >= 1, "horizon.quadrature_nodes", "must be at least 1")
+    need(h.fit_nodes >= h.m + 1, "horizon.fit_nodes", f"must be at least horizon.m + 1 = {h.m + 1}")
+    need(h.fit_weight_length > 0, "horizon.fit_weight_length", "must be positive")
     need(c.U_d > 0, "cost.U_d", "must be positive")
     need(
         h.s_T >= c.U_d * h.T,

@@ -1,0 +1,91 @@
+"""The centralised reference: problem (15) over all vehicles with one shared s, solved
+to convergence every step with the same splines, warm start and constraints as the
+agents. Relaxed ADMM converges to its solution; the closed-loop costs compare."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from agents.config import ControllerConfig
+from agents.core import Plan
+from agents.flat import Frame, greville, rotation
+from agents.paths import LocalFit, Path
+from agents.problem import CentralProblem, sqrt_psd
+
+
+@dataclass(frozen=True)
+class CentralMemory:
+    Y: list[np.ndarray]
+    S: np.ndarray
+    lam_g: np.ndarray
+    frames: list[Frame]
+    plans: list[Plan] | None = None
+    fallbacks: int = 0
+
+
+class CentralCore:
+    def __init__(self, cfg: ControllerConfig, offsets: np.ndarray, path: Path) -> None:
+        self.cfg, self.offsets, self.path = cfg, np.asarray(offsets, float), path
+        self.N = len(self.offsets)
+        self.problem = CentralProblem(cfg, self.N)
+        self.flat = self.problem.flat
+        basis = self.flat.basis
+        h = cfg.horizon
+        self.fit = LocalFit(h.s_T, h.m, h.fit_nodes, h.fit_weight_length)
+        self.shift = basis.shift_map(cfg.horizon.dt)
+        self.s_at_dt = basis.matrix(np.array([cfg.horizon.dt]))[0]
+        self.Q_p = np.asarray(cfg.cost.Q_p, float)
+
+    def start(self, X: np.ndarray, s_init: float = 0.0) -> CentralMemory:
+        S = s_init + self.cfg.cost.U_d * greville(self.flat.basis)
+        return CentralMemory(
+            Y=[self.flat.initial_guess(x) for x in X], S=S,
+            lam_g=np.zeros(self.problem.solver.n_g), frames=[self.flat.frame(x) for x in X],
+        )
+
+    def plan(
+        self, mem: CentralMemory, X: np.ndarray, t: float, step: int, advance: bool
+    ) -> tuple[CentralMemory, list[Plan], float, bool]:
+        if advance:
+            s0 = float(self.s_at_dt @ mem.S)
+            Ys, S = [self.shift @ Y for Y in mem.Y], self.shift @ mem.S
+        else:
+            s0, Ys, S = float(mem.S[0]), mem.Y, mem.S
+        frames = [self.flat.frame(x) for x in X]
+        Ys = [self.flat.reframe(Y, a, b) for Y, a, b in zip(Ys, mem.frames, frames, strict=True)]
+        P, R = self.fit(self.path, s0)
+        Cs, Qs, idx_all, val_all = [], [], [], []
+        n_y, n = self.problem.n_y, self.flat.basis.n
+        for i, (x, fr) in enumerate(zip(X, frames, strict=True)):
+            C = P + np.einsum("kab,b->ka", R, self.offsets[i])
+            C[0] -= fr.origin
+            Rf = rotation(fr.theta)
+            Cs.append((C @ Rf).ravel(order="F"))
+            Qs.append(sqrt_psd(Rf.T @ self.Q_p @ Rf))
+            idx, vals = self.flat.fixed(x)
+            idx_all.append(idx + i * n_y)
+            val_all.append(vals)
+        p = np.concatenate([*Cs, *Qs, [s0]])
+        nx = self.problem.n_x
+        lbx, ubx = np.full(nx, -np.inf), np.full(nx, np.inf)
+        idx, vals = np.concatenate(idx_all), np.concatenate(val_all)
+        lbx[idx] = ubx[idx] = vals
+        lbx[self.N * n_y :], ubx[self.N * n_y :] = s0, s0 + self.cfg.horizon.s_T
+        ubx[self.N * n_y] = s0
+        x0 = np.clip(np.concatenate([*(Y.ravel(order="F") for Y in Ys), S]), lbx, ubx)
+        t0 = time.perf_counter()
+        res = self.problem.solver.solve(x0, p, lbx, ubx, mem.lam_g)
+        solve_ms = (time.perf_counter() - t0) * 1e3
+        ok = res.success and bool(np.all(np.isfinite(res.x)))
+        xs = res.x if ok else x0
+        Ys = [xs[i * n_y : (i + 1) * n_y].reshape((n, 2), order="F") for i in range(self.N)]
+        S = xs[self.N * n_y :]
+        plans = [Plan(step, t, Y, S, fr, not ok) for Y, fr in zip(Ys, frames, strict=True)]
+        if not ok and mem.plans:
+            plans = [replace(pl, step=step, fallback=True) for pl in mem.plans]
+        memory = CentralMemory(Ys, S, res.lam_g if ok else np.zeros_like(mem.lam_g), frames,
+                               plans, mem.fallbacks + (not ok))
+        return memory, plans, solve_ms, not ok
