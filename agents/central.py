@@ -11,7 +11,7 @@ import numpy as np
 
 from agents.config import ControllerConfig
 from agents.core import Plan
-from agents.flat import Frame, greville, rotation
+from agents.flat import Frame, rotation
 from agents.paths import LocalFit, Path
 from agents.problem import CentralProblem, sqrt_psd
 
@@ -40,10 +40,12 @@ class CentralCore:
         self.Q_p = np.asarray(cfg.cost.Q_p, float)
 
     def start(self, X: np.ndarray, s_init: float = 0.0) -> CentralMemory:
-        S = s_init + self.cfg.cost.U_d * greville(self.flat.basis)
+        S = s_init + self.cfg.cost.U_d * self.flat.basis.greville
         return CentralMemory(
-            Y=[self.flat.initial_guess(x) for x in X], S=S,
-            lam_g=np.zeros(self.problem.solver.n_g), frames=[self.flat.frame(x) for x in X],
+            Y=[self.flat.initial_guess(x) for x in X],
+            S=S,
+            lam_g=np.zeros(self.problem.solver.n_g),
+            frames=[self.flat.frame(x) for x in X],
         )
 
     def plan(
@@ -68,24 +70,31 @@ class CentralCore:
             idx, vals = self.flat.fixed(x)
             idx_all.append(idx + i * n_y)
             val_all.append(vals)
-        p = np.concatenate([*Cs, *Qs, [s0]])
+        p = np.concatenate([*Cs, *Qs])
         nx = self.problem.n_x
         lbx, ubx = np.full(nx, -np.inf), np.full(nx, np.inf)
         idx, vals = np.concatenate(idx_all), np.concatenate(val_all)
         lbx[idx] = ubx[idx] = vals
-        lbx[self.N * n_y :], ubx[self.N * n_y :] = s0, s0 + self.cfg.horizon.s_T
-        ubx[self.N * n_y] = s0
-        x0 = np.clip(np.concatenate([*(Y.ravel(order="F") for Y in Ys), S]), lbx, ubx)
+        # σ = s − s(t) as in the local problem (agents.problem)
+        lbx[self.N * n_y :], ubx[self.N * n_y :] = 0.0, self.cfg.horizon.s_T
+        ubx[self.N * n_y] = 0.0
+        x0 = np.clip(np.concatenate([*(Y.ravel(order="F") for Y in Ys), S - s0]), lbx, ubx)
         t0 = time.perf_counter()
         res = self.problem.solver.solve(x0, p, lbx, ubx, mem.lam_g)
         solve_ms = (time.perf_counter() - t0) * 1e3
         ok = res.success and bool(np.all(np.isfinite(res.x)))
         xs = res.x if ok else x0
         Ys = [xs[i * n_y : (i + 1) * n_y].reshape((n, 2), order="F") for i in range(self.N)]
-        S = xs[self.N * n_y :]
+        S = xs[self.N * n_y :] + s0
         plans = [Plan(step, t, Y, S, fr, not ok) for Y, fr in zip(Ys, frames, strict=True)]
         if not ok and mem.plans:
             plans = [replace(pl, step=step, fallback=True) for pl in mem.plans]
-        memory = CentralMemory(Ys, S, res.lam_g if ok else np.zeros_like(mem.lam_g), frames,
-                               plans, mem.fallbacks + (not ok))
+        memory = CentralMemory(
+            Ys,
+            S,
+            res.lam_g if ok else np.zeros_like(mem.lam_g),
+            frames,
+            plans,
+            mem.fallbacks + (not ok),
+        )
         return memory, plans, solve_ms, not ok

@@ -17,7 +17,7 @@ import numpy as np
 
 from agents.admm import packet, relax
 from agents.config import ControllerConfig
-from agents.flat import Frame, greville, rotation
+from agents.flat import Frame, rotation
 from agents.paths import LocalFit, Path
 from agents.problem import LocalProblem, sqrt_psd
 
@@ -91,7 +91,7 @@ class AgentCore:
     def start(self, x0: np.ndarray, s_init: float = 0.0) -> Memory:
         """Initial guess before the K_init rounds: the vehicle's own motion, s moving at
         U_d, and z at the consensus value ρ s (so the first rounds are not pulled to 0)."""
-        S = s_init + self.cfg.cost.U_d * greville(self.flat.basis)
+        S = s_init + self.cfg.cost.U_d * self.flat.basis.greville
         rho = self.cfg.admm.rho
         return Memory(
             Y=self.flat.initial_guess(x0),
@@ -119,15 +119,17 @@ class AgentCore:
         C = P + np.einsum("kab,b->ka", R, self.offset)
         C[0] -= frame.origin
         Rf = rotation(frame.theta)
-        zsum = sum(z.values(), np.zeros(L.n))
-        p = L.pack(C @ Rf, sqrt_psd(Rf.T @ self.Q_p @ Rf), s0, zsum, len(self.neighbours))
+        d = len(self.neighbours)
+        # −zᵀs + (ρ/2) d ‖s‖² with s = σ + s0: the linear term in σ is −(z − ρ d s0)ᵀσ.
+        zsum = sum(z.values(), np.zeros(L.n)) - self.cfg.admm.rho * d * s0
+        p = L.pack(C @ Rf, sqrt_psd(Rf.T @ self.Q_p @ Rf), zsum, d)
 
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
         idx, vals = self.flat.fixed(x)
         lbx[idx] = ubx[idx] = vals
-        lbx[L.n_y :], ubx[L.n_y :] = s0, s0 + h.s_T
-        ubx[L.n_y] = s0
-        x0 = np.clip(np.concatenate([Y.ravel(order="F"), S]), lbx, ubx)
+        lbx[L.n_y :], ubx[L.n_y :] = 0.0, h.s_T  # (23), and C3 on the first coefficient
+        ubx[L.n_y] = 0.0
+        x0 = np.clip(np.concatenate([Y.ravel(order="F"), S - s0]), lbx, ubx)
 
         t_start = time.perf_counter()
         res = self.problem.solver.solve(x0, p, lbx, ubx, mem.lam_g)
@@ -135,7 +137,7 @@ class AgentCore:
         ok = res.success and bool(np.all(np.isfinite(res.x)))
 
         if ok:
-            Y, S = res.x[: L.n_y].reshape((L.n, 2), order="F"), res.x[L.n_y :]
+            Y, S = res.x[: L.n_y].reshape((L.n, 2), order="F"), res.x[L.n_y :] + s0
             lam_g = res.lam_g
             plan = Plan(step, t, Y, S, frame)
             fallbacks = mem.fallbacks
@@ -144,7 +146,7 @@ class AgentCore:
             # next solve fail as well, so start them from zero. The last finite iterate
             # is still the best guess for the next round.
             xw = res.x if np.all(np.isfinite(res.x)) else x0
-            Y, S = xw[: L.n_y].reshape((L.n, 2), order="F"), xw[L.n_y :]
+            Y, S = xw[: L.n_y].reshape((L.n, 2), order="F"), xw[L.n_y :] + s0
             lam_g = np.zeros_like(mem.lam_g)
             previous = mem.plan or Plan(step, t, Y, S, frame)
             plan = replace(previous, step=step, fallback=True)

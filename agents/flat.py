@@ -67,7 +67,7 @@ class MarineFlat:
 
     def initial_guess(self, x: np.ndarray) -> np.ndarray:
         pos, vel = hand_state(x[None, :], self.model.L, np.asarray(self.model.current))
-        return pos[0][None, :] + greville(self.basis)[:, None] * vel[0][None, :]
+        return pos[0][None, :] + self.basis.greville[:, None] * vel[0][None, :]
 
     def reframe(self, Y: np.ndarray, old: Frame, new: Frame) -> np.ndarray:
         return Y
@@ -105,8 +105,8 @@ class UnicycleFlat:
         b6, b9 = sq.basis, cube.basis
         db, D = self.basis.derivative_map
         bc = common_basis(db, b6, b6.degree)
-        b10, A9 = b9.antiderivative_map
-        b7, A6 = b6.antiderivative_map
+        A9 = b9.antiderivative_map[1]
+        A6 = b6.antiderivative_map[1]
         return {
             "to9": b9.conversion_from(self.basis),
             "A9": A9,
@@ -184,12 +184,6 @@ class UnicycleFlat:
         lo = np.array([md.u1_min, md.u2_min])
         hi = np.array([md.u1_max, md.u2_max])
         return np.maximum(np.maximum(lo - u, u - hi), 0.0).max(axis=-1)
-
-
-def greville(basis: Basis) -> np.ndarray:
-    """Greville abscissae: the coefficients of the spline τ ↦ τ."""
-    p, t = basis.degree, basis.knots
-    return np.array([t[j + 1 : j + p + 1].mean() for j in range(basis.n)])
 
 
 FlatModel = MarineFlat | UnicycleFlat

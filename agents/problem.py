@@ -3,10 +3,13 @@ centralised problem over the whole fleet. Both are built once and re-solved ever
 with new parameters and bounds.
 
 Decision vector of one vehicle: vec(Y) (the n × n_q output coefficients, column by
-column) followed, for the local problem, by the n coefficients of s_i.
+column) followed by the n coefficients of σ_i = s_i − s_i(t). Working relative to
+s_i(t) keeps every number the solver sees of the size of the window s_T, however far
+along the path the fleet is: with absolute s the ADMM terms grow like ρ d s² and drown
+the path error in round-off after a few hundred metres.
 Parameter vector of the local problem, in order (see `LocalLayout`): the coefficients
-of the local polynomial of q_d,i (21)-(22) combined with the offset (9), Q_p in the
-problem frame, s_i(t), Σ_j z_i[j] and d_i.
+of the local polynomial of q_d,i (21)-(22) combined with the offset (9), √Q_p in the
+problem frame, Σ_j z_i[j] − ρ d_i s_i(t) (the linear term of (26) in σ) and d_i.
 """
 
 from __future__ import annotations
@@ -64,11 +67,11 @@ class TrackingResidual:
             self.flat.position_at(nodes),
         )
 
-    def __call__(self, Y: ca.SX, S: ca.SX, C: ca.SX, Qh: ca.SX, s0: ca.SX) -> tuple[ca.SX, ca.SX]:
-        """C: (m+1) × 2 coefficients of q_d,i in σ = (s − s0)/s_T; Qh = [a, b, c], the
-        symmetric square root [[a, b], [b, c]] of Q_p. Returns (r, φ)."""
+    def __call__(self, Y: ca.SX, S: ca.SX, C: ca.SX, Qh: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """S: coefficients of σ = s − s_i(t); C: (m+1) × 2 coefficients of q_d,i in σ/s_T;
+        Qh = [a, b, c], the symmetric square root [[a, b], [b, c]] of Q_p. Returns (r, φ)."""
         sw, w, Es, Eds, q_at = self._setup
-        sig = (apply(Es, S) - s0) / self.cfg.horizon.s_T
+        sig = apply(Es, S) / self.cfg.horizon.s_T
         q = q_at(Y)
         e1, e2 = q[:, 0] - horner(C[:, 0], sig), q[:, 1] - horner(C[:, 1], sig)
         r = ca.vertcat(sw * (Qh[0] * e1 + Qh[1] * e2), sw * (Qh[1] * e1 + Qh[2] * e2))
@@ -106,10 +109,10 @@ class LocalLayout:
 
     @property
     def n_p(self) -> int:
-        return 2 * (self.m + 1) + 3 + 1 + self.n + 1
+        return 2 * (self.m + 1) + 3 + self.n + 1
 
-    def pack(self, C: np.ndarray, Qh: np.ndarray, s0: float, zsum: np.ndarray, d: int):
-        return np.concatenate([C.ravel(order="F"), Qh, [s0], zsum, [float(d)]])
+    def pack(self, C: np.ndarray, Qh: np.ndarray, zsum: np.ndarray, d: int) -> np.ndarray:
+        return np.concatenate([C.ravel(order="F"), Qh, zsum, [float(d)]])
 
 
 class Solver:
@@ -171,8 +174,8 @@ class LocalProblem:
         Y, S = ca.reshape(x[: L.n_y], n, 2), x[L.n_y :]
         o = 2 * (m + 1)
         C = ca.reshape(p[:o], m + 1, 2)
-        Qh, s0, zsum, d = p[o : o + 3], p[o + 3], p[o + 4 : o + 4 + n], p[o + 4 + n]
-        r, phi_speed = TrackingResidual(self.flat, self.cfg)(Y, S, C, Qh, s0)
+        Qh, zsum, d = p[o : o + 3], p[o + 3 : o + 3 + n], p[o + 3 + n]
+        r, phi_speed = TrackingResidual(self.flat, self.cfg)(Y, S, C, Qh)
         phi = phi_speed - ca.dot(zsum, S) + self.cfg.admm.rho / 2 * d * ca.dot(S, S)
         g, lbg, ubg = self.flat.constraints(Y)
         self.solver = Solver(NlpSpec(x, p, r, phi, ca.SX(g), lbg, ubg), self.cfg.solver)
@@ -195,18 +198,17 @@ class CentralProblem:
         self.n_x = N * self.n_y + n
         x = ca.SX.sym("x", self.n_x)
         # Parameters: each vehicle's q_d polynomial, then each one's √Q_p (the problem
-        # frames differ per vehicle), then s(t).
+        # frames differ per vehicle).
         nc = 2 * (m + 1)
-        p = ca.SX.sym("p", N * (nc + 3) + 1)
+        p = ca.SX.sym("p", N * (nc + 3))
         S = x[N * self.n_y :]
-        s0 = p[-1]
         residual = TrackingResidual(self.flat, self.cfg)
         rs, phi, gs, lbg, ubg = [], 0, [], [], []
         for i in range(N):
             Y = ca.reshape(x[i * self.n_y : (i + 1) * self.n_y], n, 2)
             C = ca.reshape(p[i * nc : (i + 1) * nc], m + 1, 2)
             Qh = p[N * nc + 3 * i : N * nc + 3 * i + 3]
-            r, phi_speed = residual(Y, S, C, Qh, s0)
+            r, phi_speed = residual(Y, S, C, Qh)
             rs.append(r)
             phi += phi_speed
             g, lb, ub = self.flat.constraints(Y)

@@ -147,10 +147,28 @@ class Basis:
         pts, F = self.local_dual
         return sparsified(F @ other.matrix(pts))
 
+    @cached_property
+    def greville(self) -> np.ndarray:
+        """Greville abscissae: the coefficients of the spline τ ↦ τ."""
+        p, t = self.degree, self.knots
+        return np.array([t[j + 1 : j + p + 1].mean() for j in range(self.n)])
+
     def shift_map(self, dt: float) -> np.ndarray:
-        """Warm start: least-squares coefficients of τ ↦ c(τ + dt), the last polynomial
-        piece extended past the end of the horizon (Algorithm 1, Fig. 2)."""
-        return self.fit_map(lambda tau: self.matrix(tau + dt))
+        """Warm start (Algorithm 1, Fig. 2): least-squares coefficients of τ ↦ c(τ + dt).
+
+        Past the end of the horizon the affine part of c is extrapolated and the rest
+        held at its final value. Extrapolating the last cubic piece instead gives a map
+        of spectral radius above 1 (and norm about 2): harmless for y and s, which are
+        re-optimised every step, but the ADMM variables z are only relaxed, so their
+        map is iterated for the whole run, and the far end of the horizon drifted apart
+        after a few hundred steps. This map has spectral radius 1 and is exact on
+        affine functions, the shape of s and of z ≈ ρ s."""
+        T = self.domain[1]
+        cubic = self.fit_map(lambda tau: self.matrix(tau + dt))
+        held = self.fit_map(lambda tau: self.matrix(np.minimum(tau + dt, T)))
+        V = np.column_stack([np.ones(self.n), self.greville])
+        affine = V @ np.linalg.pinv(V)
+        return sparsified(cubic @ affine + held @ (np.eye(self.n) - affine))
 
 
 def common_basis(a: Basis, b: Basis, degree: int) -> Basis:

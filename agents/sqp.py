@@ -94,21 +94,21 @@ class GaussNewtonSQP:
                 ],
             )
         )
-        self._merit = Buffered(
-            ca.Function("merit", [x, p], [ca.dot(spec.r, spec.r) + spec.phi, spec.g])
-        )
+        self._merit = Buffered(ca.Function("merit", [x, p], [ca.dot(spec.r, spec.r), spec.g]))
         qp = ca.conic(
             "qp",
             "daqp",
             {"h": ca.Sparsity.dense(self.n_x, self.n_x), "a": Jg.sparsity()},
-            {"error_on_fail": False},
+            # DAQP's default primal tolerance (1e-6) would leave steps that violate the
+            # linearised input constraints by more than the margin above.
+            {"error_on_fail": False, "daqp": {"primal_tol": 1e-11}},
         )
         # The constraint Jacobian goes from the oracle's output straight into the QP.
         self._qp = Buffered(qp, {2: self._oracle.res[3]})
         self.max_iter, self.tol = max_iter, tol
 
     def _merit_at(self, x: np.ndarray, p: np.ndarray) -> tuple[float, float, float]:
-        """(f, ℓ1 violation, worst violation) at x."""
+        """(‖r‖², ℓ1 violation, worst violation) at x."""
         self._merit.args[0][:] = x
         self._merit.args[1][:] = p
         self._merit()
@@ -156,18 +156,55 @@ class GaussNewtonSQP:
             d, lam_g = q.res[0].copy(), q.res[2].copy()
             if not np.all(np.isfinite(d)):
                 return Result(x, lam_g, False, it, "non-finite step")
+            # Merit differences: φ is quadratic, so its change along d is exact from its
+            # gradient and Hessian, free of the cancellation of two large values.
             mu = 1.0 + (float(np.abs(lam_g).max()) if self.n_g else 0.0)
-            f0, viol0, _ = self._merit_at(x, p)
-            m0, slope = f0 + mu * viol0, min(float(grad @ d) - mu * viol0, 0.0)
+            Hphi = o.res[5].reshape((n, n), order="F")
+            dphi1, dphi2 = float(gphi @ d), float(d @ Hphi @ d) / 2
+            rr0, viol0, _ = self._merit_at(x, p)
+            slope = min(float(grad @ d) - mu * viol0, 0.0)
             t = 1.0
             for _ in range(12):
-                f1, viol1, _ = self._merit_at(x + t * d, p)
-                if f1 + mu * viol1 <= m0 + 1e-4 * t * slope:
+                rr1, viol1, _ = self._merit_at(x + t * d, p)
+                change = rr1 - rr0 + t * dphi1 + t * t * dphi2 + mu * (viol1 - viol0)
+                if change <= 1e-4 * t * slope:
                     break
                 t *= 0.5
             x = np.clip(x + t * d, lbx, ubx)
             if np.max(np.abs(t * d)) <= self.tol * (1.0 + np.max(np.abs(x))):
-                if self._merit_at(x, p)[2] <= FEAS_TOL:
-                    return Result(x, lam_g, True, it, "converged")
-        ok = self._merit_at(x, p)[2] <= FEAS_TOL
-        return Result(x, lam_g, ok, self.max_iter, "max_iter" if ok else "infeasible at max_iter")
+                break
+        status = "converged" if it < self.max_iter else "max_iter"
+        if self._merit_at(x, p)[2] > FEAS_TOL:
+            x = self._restore(x, p, lbx, ubx)
+            status += ", restored"
+        if self._merit_at(x, p)[2] > FEAS_TOL:
+            return Result(x, lam_g, False, it, status.replace("restored", "infeasible"))
+        return Result(x, lam_g, True, it, status)
+
+    def _restore(
+        self, x: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray, rounds: int = 4
+    ) -> np.ndarray:
+        """Feasibility restoration: the smallest steps onto the linearised constraints
+        (Gauss–Newton projection), for the small violations a truncated SQP leaves."""
+        o, q = self._oracle, self._qp
+        n = self.n_x
+        for _ in range(rounds):
+            o.args[0][:] = x
+            o()
+            g = o.res[2]
+            q.args[0][:] = np.eye(n).ravel()
+            q.args[1][:] = 0.0
+            q.args[3][:] = self.lbg - g
+            q.args[4][:] = self.ubg - g
+            q.args[5][:] = lbx - x
+            q.args[6][:] = ubx - x
+            try:
+                q()
+            except RuntimeError:
+                return x
+            if not q.stats()["success"]:
+                return x
+            x = np.clip(x + q.res[0], lbx, ubx)
+            if self._merit_at(x, p)[2] <= FEAS_TOL:
+                break
+        return x

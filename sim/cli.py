@@ -15,7 +15,11 @@ from sim.scenario import ScenarioError, load
 def _scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="a shipped scenario (marine, unicycle, ...) or a TOML file")
     p.add_argument(
-        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
         help="override one scenario value, dotted key in TOML syntax (e.g. horizon.dt=0.5); "
         "repeatable",
     )
@@ -29,21 +33,27 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser(
-        "simulate", help="run all agents and the plant in one process (the reference run)",
+        "simulate",
+        help="run all agents and the plant in one process (the reference run)",
         description="Run every agent's controller and the plant in one process, in lockstep; "
         "print a summary table and write summary.json, timeseries.npz and figures.",
     )
     _scenario_args(p)
     p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     p.add_argument("--out", type=Path, help="folder for summary.json, timeseries.npz, PNGs")
-    p.add_argument("--centralized", action="store_true",
-                   help="solve the centralised problem (15) instead of distributed ADMM")
+    p.add_argument(
+        "--centralized",
+        action="store_true",
+        help="solve the centralised problem (15) instead of distributed ADMM",
+    )
 
-    p = sub.add_parser("bench", help="benchmarks that print figures",
-                       description="Benchmarks that print figures.")
+    p = sub.add_parser(
+        "bench", help="benchmarks that print figures", description="Benchmarks that print figures."
+    )
     bsub = p.add_subparsers(dest="bench", required=True, metavar="BENCH")
     b = bsub.add_parser(
-        "solve", help="per-agent local-solve time over warm-started closed-loop steps",
+        "solve",
+        help="per-agent local-solve time over warm-started closed-loop steps",
         description="Time every agent's local solve (25) over N warm-started closed-loop "
         "steps of the in-process run (the initialisation rounds at t = 0 excluded).",
     )
@@ -98,11 +108,15 @@ def cmd_bench_solve(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(out))
     else:
-        print(f"{out['scenario']}: {out['n']} local solves ({out['agents']} agents x "
-              f"{out['steps']} steps), {out['variables']} variables, {out['constraints']} "
-              f"constraints, solver {out['solver']}")
-        print(f"  median {out['median_ms']:.3f} ms   p90 {out['p90_ms']:.3f} ms   "
-              f"max {out['max_ms']:.3f} ms   fallbacks {out['fallbacks']}")
+        print(
+            f"{out['scenario']}: {out['n']} local solves ({out['agents']} agents x "
+            f"{out['steps']} steps), {out['variables']} variables, {out['constraints']} "
+            f"constraints, solver {out['solver']}"
+        )
+        print(
+            f"  median {out['median_ms']:.3f} ms   p90 {out['p90_ms']:.3f} ms   "
+            f"max {out['max_ms']:.3f} ms   fallbacks {out['fallbacks']}"
+        )
     return 0
 
 

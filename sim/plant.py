@@ -46,7 +46,13 @@ class PlantCore:
         if self.marine:
             lv = scn.lauv
             self.params = MarineParams(
-                lv.m11, lv.m22, lv.m33, lv.d11, lv.d22, lv.d33, scn.marine.L,
+                lv.m11,
+                lv.m22,
+                lv.m33,
+                lv.d11,
+                lv.d22,
+                lv.d33,
+                scn.marine.L,
                 tuple(scn.marine.current),
             )
         self._stage_maps: dict[int, np.ndarray] = {}

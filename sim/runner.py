@@ -56,8 +56,10 @@ class RunLog:
         self.plans.append(plans)
 
     def arrays(self) -> dict[str, np.ndarray]:
-        cat = {k: np.concatenate([getattr(s, k) for s in self.samples]) for k in
-               ("t", "q", "u", "s", "s_dot")}
+        cat = {
+            k: np.concatenate([getattr(s, k) for s in self.samples])
+            for k in ("t", "q", "u", "s", "s_dot")
+        }
         cat["solve_ms"] = np.array([[r.solve_ms for r in rs] for rs in self.steps])
         cat["fallback"] = np.array([[r.fallback for r in rs] for rs in self.steps])
         cat["iterations"] = np.array([[r.iterations for r in rs] for rs in self.steps])
@@ -96,7 +98,7 @@ def simulate(
     plant = PlantCore(scn)
     X = plant.initial_states()
     mems: list[Memory] = [c.start(x, scn.run.s_init) for c, x in zip(cores, X, strict=True)]
-    steps = int(round((duration or scn.run.duration) / scn.horizon.dt))
+    steps = round((duration or scn.run.duration) / scn.horizon.dt)
     log = RunLog()
     for k in range(steps):
         t = k * scn.horizon.dt
@@ -124,7 +126,7 @@ def simulate_centralized(scn: Scenario, duration: float | None = None) -> RunLog
     plant = PlantCore(scn)
     X = plant.initial_states()
     mem = core.start(X, scn.run.s_init)
-    steps = int(round((duration or scn.run.duration) / scn.horizon.dt))
+    steps = round((duration or scn.run.duration) / scn.horizon.dt)
     log = RunLog()
     for k in range(steps):
         t = k * scn.horizon.dt

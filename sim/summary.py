@@ -19,13 +19,19 @@ def timeseries(fleet: Fleet, arrays: dict[str, np.ndarray]) -> dict[str, np.ndar
     """The arrays of timeseries.npz."""
     q_d = desired(fleet, arrays["s"])
     return {
-        "t": arrays["t"], "q": arrays["q"], "q_d": q_d, "s": arrays["s"], "u": arrays["u"],
-        "s_dot": arrays["s_dot"], "path_error": np.linalg.norm(arrays["q"] - q_d, axis=-1),
+        "t": arrays["t"],
+        "q": arrays["q"],
+        "q_d": q_d,
+        "s": arrays["s"],
+        "u": arrays["u"],
+        "s_dot": arrays["s_dot"],
+        "path_error": np.linalg.norm(arrays["q"] - q_d, axis=-1),
     }
 
 
-def summarize(scn: Scenario, ts: dict[str, np.ndarray], arrays: dict[str, np.ndarray],
-              settle: float = 60.0) -> dict:
+def summarize(
+    scn: Scenario, ts: dict[str, np.ndarray], arrays: dict[str, np.ndarray], settle: float = 60.0
+) -> dict:
     """summary.json: per agent and for the fleet, errors counted from t >= settle."""
     t, err = ts["t"], ts["path_error"]
     late = t >= settle
@@ -35,31 +41,44 @@ def summarize(scn: Scenario, ts: dict[str, np.ndarray], arrays: dict[str, np.nda
     dt_s = np.diff(t, append=t[-1] + (t[1] - t[0]))
     e = ts["q"] - ts["q_d"]
     Q = np.asarray(scn.cost.Q_p, float)
-    stage = np.einsum("kia,ab,kib->k", e, Q, e) + scn.cost.Q_s * ((ts["s_dot"] - scn.cost.U_d) ** 2).sum(1)
+    stage = np.einsum("kia,ab,kib->k", e, Q, e) + scn.cost.Q_s * (
+        (ts["s_dot"] - scn.cost.U_d) ** 2
+    ).sum(1)
     bary = ts["q"].mean(axis=1)
     speed = np.linalg.norm(np.gradient(bary, t, axis=0), axis=1)
     agents = []
     for i in range(scn.vehicles):
-        agents.append({
-            "agent": i,
-            "max_path_error_after_60s": float(err[late, i].max()) if late.any() else None,
-            "max_input_violation": float(viol[:, i].max()),
-            "fallbacks": int(arrays["fallback"][:, i].sum()),
-            "solve_ms_median": float(np.median(solve[:, i])),
-            "solve_ms_p90": float(np.percentile(solve[:, i], 90)),
-        })
+        agents.append(
+            {
+                "agent": i,
+                "max_path_error_after_60s": float(err[late, i].max()) if late.any() else None,
+                "max_input_violation": float(viol[:, i].max()),
+                "fallbacks": int(arrays["fallback"][:, i].sum()),
+                "solve_ms_median": float(np.median(solve[:, i])),
+                "solve_ms_p90": float(np.percentile(solve[:, i], 90)),
+            }
+        )
     spread = ts["s"].max(axis=1) - ts["s"].min(axis=1)
     fleet = {
         "max_consensus_spread_after_60s": float(spread[late].max()) if late.any() else None,
         "closed_loop_cost": float((stage * dt_s).sum()),
-        "max_barycenter_speed_error_after_60s":
-            float(np.abs(speed[late] - scn.cost.U_d).max() / scn.cost.U_d) if late.any() else None,
+        "max_barycenter_speed_error_after_60s": float(
+            np.abs(speed[late] - scn.cost.U_d).max() / scn.cost.U_d
+        )
+        if late.any()
+        else None,
         "max_path_error_after_60s": float(err[late].max()) if late.any() else None,
         "fallbacks": int(arrays["fallback"].sum()),
         "steps": int(solve.shape[0]),
     }
-    return {"scenario": scn.run.name, "vehicle": scn.run.vehicle, "duration": float(t[-1] - t[0] + dt_s[-1]),
-            "settle_time": settle, "agents": agents, "fleet": fleet}
+    return {
+        "scenario": scn.run.name,
+        "vehicle": scn.run.vehicle,
+        "duration": float(t[-1] - t[0] + dt_s[-1]),
+        "settle_time": settle,
+        "agents": agents,
+        "fleet": fleet,
+    }
 
 
 def table(summary: dict) -> str:
@@ -73,7 +92,9 @@ def table(summary: dict) -> str:
             f"{a['solve_ms_median']:8.3f} / {a['solve_ms_p90']:.3f}"
         )
     f = summary["fleet"]
-    rows.append(f"fleet: max s-spread after 60 s = {f['max_consensus_spread_after_60s']}, "
-                f"closed-loop cost = {f['closed_loop_cost']:.4f}, "
-                f"barycenter speed error = {f['max_barycenter_speed_error_after_60s']}")
+    rows.append(
+        f"fleet: max s-spread after 60 s = {f['max_consensus_spread_after_60s']}, "
+        f"closed-loop cost = {f['closed_loop_cost']:.4f}, "
+        f"barycenter speed error = {f['max_barycenter_speed_error_after_60s']}"
+    )
     return "\n".join(rows)

@@ -1,0 +1,31 @@
+import numpy as np
+import pytest
+
+from agents.config import FormationConfig, GraphConfig
+from agents.formation import connected, edges, neighbours, offsets, triangle_offsets
+
+
+def test_six_vehicle_triangle() -> None:
+    offs = triangle_offsets(20.0)
+    assert offs.shape == (6, 2)
+    assert np.allclose(offs.mean(0), 0.0)
+    corners = offs[[0, 2, 4]]
+    sides = [np.linalg.norm(corners[i] - corners[(i + 1) % 3]) for i in range(3)]
+    assert np.allclose(sides, 20.0)
+    for k in (1, 3, 5):  # edge midpoints
+        assert np.allclose(offs[k], (offs[k - 1] + offs[(k + 1) % 6]) / 2)
+    assert offs[0, 0] == offs[:, 0].max()  # the apex leads
+
+
+def test_ring_and_knn_graphs() -> None:
+    offs = offsets(FormationConfig(shape="line", side=5.0, vehicles=7))
+    ring = edges(GraphConfig(kind="ring"), offs)
+    assert len(ring) == 7 and all(len(nb) == 2 for nb in neighbours(7, ring))
+    knn = edges(GraphConfig(kind="knn", k=2), offs)
+    assert connected(7, knn)
+
+
+def test_disconnected_graph_is_rejected() -> None:
+    offs = triangle_offsets(20.0)
+    with pytest.raises(ValueError, match="not connected"):
+        edges(GraphConfig(kind="explicit", edges=[[0, 1], [2, 3], [4, 5]]), offs)

@@ -1,0 +1,84 @@
+"""Every kind of bad scenario fails with a message that names the problem."""
+
+from pathlib import Path
+
+import pytest
+
+from sim.scenario import SCENARIO_DIR, ScenarioError, load
+
+MARINE = (SCENARIO_DIR / "marine.toml").read_text()
+
+
+def _write(tmp_path: Path, text: str) -> str:
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    return str(p)
+
+
+def test_shipped_scenarios_load() -> None:
+    m, u = load("marine"), load("unicycle")
+    assert (m.horizon.dt, u.horizon.dt, m.vehicles, m.admm.rho, m.admm.alpha) == (
+        1,
+        0.1,
+        6,
+        10,
+        0.6,
+    )
+    assert m.lauv.source and m.lauv.m11 > 0
+    assert u.unicycle.u1_max == 2.0
+
+
+def test_override_sets_a_dotted_key() -> None:
+    s = load(
+        "unicycle",
+        ["horizon.dt=0.5", "path.kind=circle", "path.params={center=[0.0, 60.0], radius=60.0}"],
+    )
+    assert s.horizon.dt == 0.5 and s.path.kind == "circle"
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["horizon.dtt=0.5"], "horizon.dtt: unknown key"),
+        (["bogus.x=1"], "bogus: unknown key"),
+        (["horizon.dt='fast'"], "horizon.dt: expected a number"),
+        (["horizon.breakpoints=2.5"], "horizon.breakpoints: expected an integer"),
+        (["horizon.dt=60.0"], "horizon.dt: must lie in (0, horizon.T"),
+        (["horizon.s_T=10.0"], "horizon.s_T: must be at least cost.U_d * horizon.T"),
+        (["admm.alpha=1.5"], "admm.alpha"),
+        (["admm.rho=0.0"], "admm.rho"),
+        (["cost.Q_p=[[1.0, 2.0], [2.0, 1.0]]"], "cost.Q_p: must be symmetric positive"),
+        (["graph.kind=explicit", "graph.edges=[[0, 1], [2, 3], [4, 5]]"], "not connected"),
+        (["graph.kind=star"], "graph.kind: unknown kind"),
+        (["path.kind=spiral"], "path:"),
+        (["path.params={radius=-1.0}", "path.kind=circle"], "path:"),
+        (["formation.vehicles=5"], "formation.vehicles"),
+        (["initial.headings=[0.0]"], "initial.headings"),
+        (["run.vehicle=boat"], "run.vehicle"),
+        (["solver.plugin=magic"], "solver.plugin"),
+        (["lauv.m11=-1.0"], "lauv"),
+        (["unicycle.u1_min=3.0"], "unicycle.u1_min"),
+        (["noequals"], "expected key=value"),
+    ],
+)
+def test_bad_values_name_the_field(overrides: list[str], message: str) -> None:
+    with pytest.raises(ScenarioError, match=None) as e:
+        load("marine", overrides)
+    assert message in str(e.value)
+
+
+def test_broken_toml_names_the_file(tmp_path: Path) -> None:
+    path = _write(tmp_path, MARINE.replace("[horizon]", "[horizon"))
+    with pytest.raises(ScenarioError, match="not valid TOML"):
+        load(path)
+
+
+def test_wrong_table_type(tmp_path: Path) -> None:
+    path = _write(tmp_path, "horizon = 3\n")
+    with pytest.raises(ScenarioError, match="horizon: expected a table"):
+        load(path)
+
+
+def test_missing_scenario_lists_the_shipped_ones() -> None:
+    with pytest.raises(ScenarioError, match="marine, unicycle"):
+        load("no-such-scenario")
