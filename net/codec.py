@@ -84,6 +84,7 @@ _CMD = _Schema(
         _Field("horizon", "h", float),
         _Field("y", "y", _ARRAY),
         _Field("s", "s", _ARRAY),
+        _Field("frame", "fr", _ARRAY),
         _Field("fallback", "f", bool),
     ),
     ("sender",),
@@ -140,15 +141,15 @@ class Decoder:
         if min(n_q, n, n_x) < 1:
             raise ValueError("n_q, n and n_x must be positive")
         self.n = n
-        self._shapes = {"x": (n_x,), "w": (n,), "y": (n_q, n), "s": (n,)}
+        self._shapes = {"x": (n_x,), "w": (n,), "y": (n_q, n), "s": (n,), "frame": (3,)}
         biggest_array = _WIRE_DTYPE.itemsize * max(n_q * n, n_x)
-        self.max_packet = _HEADER_ALLOWANCE + _WIRE_DTYPE.itemsize * max(n_q * n + n, n_x)
+        self.max_packet = _HEADER_ALLOWANCE + _WIRE_DTYPE.itemsize * max(n_q * n + n + 3, n_x)
         # Bounds that msgpack enforces while parsing, before it allocates anything.
         self._limits = {
             "max_bin_len": biggest_array,
             "max_str_len": 16,  # the longest type tag is 7 characters
             "max_array_len": 2,  # only shapes are arrays, at most 2-D
-            "max_map_len": 16,  # a command has 12 entries
+            "max_map_len": 16,  # a command has 14 entries
             "max_ext_len": 0,
         }
 

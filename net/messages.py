@@ -49,7 +49,8 @@ class CmdMsg:
     horizon: float
     y: np.ndarray  # (n_q, n) output spline coefficients
     s: np.ndarray  # (n,) path-parameter spline coefficients
-    fallback: bool  # the solver failed and this is the shifted previous plan
+    frame: np.ndarray  # (3,) [x, y, θ]: the spline's frame (origin, rotation) in the world
+    fallback: bool  # the solver failed and this is the previous plan, re-issued
 
 
 @dataclass(frozen=True, eq=False)

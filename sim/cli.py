@@ -25,6 +25,47 @@ def _scenario_args(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _mode_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="synchronous rounds, as fast as the machines allow (the default)",
+    )
+    g.add_argument(
+        "--realtime",
+        action="store_true",
+        help="steps on the wall clock, scaled by --speed; late packets are lost",
+    )
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        help="real time only: simulated seconds per wall-clock second (default 1)",
+    )
+    p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+
+
+def _net_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--mode",
+        choices=("peer", "client"),
+        help="Zenoh mode (default: the scenario's network.mode)",
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to, e.g. tcp/10.0.0.2:7447; repeatable",
+    )
+    p.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7448; repeatable",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="flotilla",
@@ -48,6 +89,52 @@ def build_parser() -> argparse.ArgumentParser:
     )
 
     p = sub.add_parser(
+        "agent",
+        help="one agent's controller as its own process, over Zenoh",
+        description="Run agent I: subscribe to its state and its neighbours' packets, solve "
+        "its local problem every step, publish its command and ADMM packets.",
+    )
+    _scenario_args(p)
+    p.add_argument("--id", type=int, required=True, help="the agent's index, 0 .. N-1")
+    _mode_args(p)
+    _net_args(p)
+
+    p = sub.add_parser(
+        "plant",
+        help="the plant simulator process: physics and autopilots of every vehicle",
+        description="Publish every vehicle's state, collect the agents' commands, integrate "
+        "the physics; with --out write summary.json, timeseries.npz and figures at the end.",
+    )
+    _scenario_args(p)
+    _mode_args(p)
+    _net_args(p)
+    p.add_argument("--out", type=Path, help="folder for the run's files")
+    p.add_argument("--report", type=Path, help="write the plant's timing report (JSON) here")
+
+    p = sub.add_parser(
+        "router",
+        help="a Zenoh router, for fleets spread over machines",
+        description="Run a Zenoh router until interrupted; agents and plant connect to it "
+        "as clients (--mode client --connect tcp/HOST:PORT).",
+    )
+    p.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="endpoint to listen on (default tcp/0.0.0.0:7447); repeatable",
+    )
+
+    p = sub.add_parser(
+        "launch",
+        help="the plant and every agent as separate OS processes",
+        description="Spawn the plant and every agent as separate processes that meet over "
+        "Zenoh; stream their logs, stop them all at the end, on Ctrl-C or when one dies.",
+    )
+    _scenario_args(p)
+    _mode_args(p)
+    p.add_argument("--out", type=Path, help="folder for the run's files (default runs/NAME)")
+
+    p = sub.add_parser(
         "bench", help="benchmarks that print figures", description="Benchmarks that print figures."
     )
     bsub = p.add_subparsers(dest="bench", required=True, metavar="BENCH")
@@ -60,21 +147,231 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_args(b)
     b.add_argument("--steps", type=int, default=200, help="closed-loop steps (default 200)")
     b.add_argument("--json", action="store_true", help="print one JSON object")
+    b = bsub.add_parser(
+        "rounds",
+        help="per-step wall time of a lockstep run over Zenoh",
+        description="Launch a lockstep run over Zenoh and split its per-step wall time into "
+        "the solves and everything else (messages, barrier, plant).",
+    )
+    _scenario_args(b)
+    b.add_argument("--steps", type=int, default=200, help="steps (default 200)")
+    b.add_argument("--json", action="store_true", help="print one JSON object")
     return parser
 
 
-def cmd_simulate(args: argparse.Namespace) -> int:
-    from sim.output import write_run
-    from sim.runner import simulate, simulate_centralized
-
-    scn = load(args.scenario, args.overrides)
-    duration = args.duration or scn.run.duration
+def _steps(scn, duration: float | None) -> int:
+    duration = scn.run.duration if duration is None else duration
     if duration <= 0:
         raise ScenarioError(f"--duration: must be positive, got {duration}")
-    log = simulate_centralized(scn, duration) if args.centralized else simulate(scn, duration)
-    summary = write_run(scn, log, args.out)
+    return round(duration / scn.horizon.dt)
+
+
+def _logging() -> None:
+    import logging
+
+    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s", stream=sys.stdout)
+
+
+def _bus(scn, own: int | None, args: argparse.Namespace):
+    from net.bus import ZenohBus
+    from sim.netcfg import zenoh_config
+
+    try:
+        cfg = zenoh_config(scn, own, args.mode, args.listen, args.connect)
+    except ValueError as e:
+        raise ScenarioError(f"network: {e}") from None
+    return ZenohBus.open(cfg)
+
+
+def cmd_agent(args: argparse.Namespace) -> int:
+    from agents.process import AgentTiming, make_core, run_agent
+
+    scn = load(args.scenario, args.overrides)
+    if not 0 <= args.id < scn.vehicles:
+        raise ScenarioError(f"--id: must lie in 0 .. {scn.vehicles - 1}, got {args.id}")
+    steps = _steps(scn, args.duration)
+    net = scn.network
+    realtime = bool(args.realtime)
+    timing = AgentTiming(
+        realtime=realtime,
+        barrier_timeout=net.realtime_fraction * scn.horizon.dt / args.speed
+        if realtime
+        else net.lockstep_timeout,
+        startup_timeout=net.startup_timeout,
+    )
+    _logging()
+    bus = _bus(scn, 1 + args.id, args)
+    try:
+        n_x = 6 if scn.run.vehicle == "marine" else 3
+        core = make_core(scn.controller, args.id)
+        return run_agent(core, bus, scn.run.fleet, steps, scn.run.s_init, n_x, timing)
+    finally:
+        bus.close()
+
+
+def cmd_plant(args: argparse.Namespace) -> int:
+    from sim.plant_process import PlantTiming, run_plant
     from sim.summary import table
 
+    scn = load(args.scenario, args.overrides)
+    steps = _steps(scn, args.duration)
+    if args.speed <= 0:
+        raise ScenarioError(f"--speed: must be positive, got {args.speed}")
+    net = scn.network
+    realtime = bool(args.realtime)
+    timing = PlantTiming(
+        realtime=realtime,
+        speed=args.speed if realtime else 1.0,
+        cmd_timeout=net.realtime_fraction * scn.horizon.dt / args.speed
+        if realtime
+        else net.lockstep_timeout,
+        startup_timeout=net.startup_timeout,
+    )
+    _logging()
+    bus = _bus(scn, 0, args)
+    try:
+        status, report = run_plant(scn, bus, steps, timing, args.out)
+    finally:
+        bus.close()
+    if report.summary:
+        print(table(report.summary))
+        missed = sum(len(m) for m in report.missed)
+        steps_ms = np.asarray(report.step_ms)
+        if len(steps_ms):
+            print(
+                f"plant: {len(report.missed)} steps, period median "
+                f"{np.median(steps_ms):.3f} ms, missed command deadlines {missed}, "
+                f"dropped packets {sum(report.dropped.values())}"
+            )
+    if args.report:
+        args.report.parent.mkdir(parents=True, exist_ok=True)
+        args.report.write_text(
+            json.dumps(
+                {
+                    "step_ms": report.step_ms,
+                    "wait_ms": report.wait_ms,
+                    "integrate_ms": report.integrate_ms,
+                    "missed": report.missed,
+                    "dropped": report.dropped,
+                    "solve_ms": [
+                        [m.solve_ms for (k2, _), m in sorted(report.metrics.items()) if k2 == k]
+                        for k in range(len(report.missed))
+                    ],
+                }
+            )
+        )
+    return status
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from net.session import ZenohConfig, open_session
+
+    listen = args.listen or ["tcp/0.0.0.0:7447"]
+    try:
+        session = open_session(ZenohConfig("router", listen=listen))
+    except Exception as e:  # zenoh raises its own ZError for unusable endpoints
+        print(f"flotilla: error: router on {listen}: {e}", file=sys.stderr)
+        return 2
+    print(f"flotilla router: listening on {', '.join(listen)}", flush=True)
+    done = threading.Event()
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda *_: done.set())
+    done.wait()
+    session.close()
+    return 0
+
+
+def _cli_args(args: argparse.Namespace, steps_duration: float) -> list[str]:
+    out = [args.scenario]
+    for o in args.overrides:
+        out += ["--set", o]
+    out += ["--realtime", "--speed", str(args.speed)] if args.realtime else ["--lockstep"]
+    out += ["--duration", repr(steps_duration)]
+    return out
+
+
+def cmd_launch(args: argparse.Namespace) -> int:
+    from sim.launch import default_out, launch
+
+    scn = load(args.scenario, args.overrides)
+    steps = _steps(scn, args.duration)
+    out = args.out or default_out(scn)
+    return launch(scn, _cli_args(args, steps * scn.horizon.dt), {"plant": ["--out", str(out)]})
+
+
+def cmd_bench_rounds(args: argparse.Namespace) -> int:
+    import os
+    import tempfile
+
+    from sim.launch import launch
+
+    scn = load(args.scenario, args.overrides)
+    if args.steps < 2:
+        raise ScenarioError(f"--steps: must be at least 2, got {args.steps}")
+    args.realtime, args.speed = False, 1.0
+    with tempfile.TemporaryDirectory() as tmp:
+        report = Path(tmp) / "report.json"
+        with open(os.devnull, "w") as quiet:
+            status = launch(
+                scn,
+                _cli_args(args, args.steps * scn.horizon.dt),
+                {"plant": ["--report", str(report)]},
+                out=quiet,
+            )
+        if status:
+            print(f"flotilla: error: the benchmark run failed ({status})", file=sys.stderr)
+            return status
+        rep = json.loads(report.read_text())
+    cores = min(scn.vehicles, os.cpu_count() or 1)
+    # Step k's period runs from state k to state k+1; step 0 holds the K_init rounds.
+    step = np.asarray(rep["step_ms"][1:])
+    solve = np.array([sum(s) / cores for s in rep["solve_ms"][1:-1]])
+    overhead = step - solve
+    result = {
+        "scenario": scn.run.name,
+        "agents": scn.vehicles,
+        "steps": len(step),
+        "cores": cores,
+        "step_ms_median": float(np.median(step)),
+        "solve_ms_median": float(np.median(solve)),
+        "overhead_ms_median": float(np.median(overhead)),
+        "overhead_ms_p99": float(np.percentile(overhead, 99)),
+        "plant_ms_median": float(np.median(rep["integrate_ms"][1:])),
+        "run_s": float(np.sum(rep["step_ms"])) / 1e3,
+    }
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(
+            f"{result['scenario']}: {result['agents']} agents over Zenoh, lockstep, "
+            f"{result['steps']} steps on {cores} cores"
+        )
+        print(
+            f"  step {result['step_ms_median']:.3f} ms = solves {result['solve_ms_median']:.3f}"
+            f" ms + overhead {result['overhead_ms_median']:.3f} ms (p99 "
+            f"{result['overhead_ms_p99']:.3f}); plant integration "
+            f"{result['plant_ms_median']:.3f} ms; whole run {result['run_s']:.2f} s"
+        )
+    return 0
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from sim.summary import table
+
+    scn = load(args.scenario, args.overrides)
+    steps = _steps(scn, args.duration)
+    if args.centralized:
+        from sim.output import write_run
+        from sim.runner import simulate_centralized
+
+        summary = write_run(scn, simulate_centralized(scn, steps * scn.horizon.dt), args.out)
+    else:
+        from sim.inprocess import run_shells
+
+        summary = run_shells(scn, steps, args.out).summary
     print(table(summary))
     if args.out:
         print(f"wrote {args.out}/summary.json, timeseries.npz, plane.png, errors.png")
@@ -123,7 +420,14 @@ def cmd_bench_solve(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    handlers = {"simulate": cmd_simulate, "bench": {"solve": cmd_bench_solve}}
+    handlers = {
+        "simulate": cmd_simulate,
+        "agent": cmd_agent,
+        "plant": cmd_plant,
+        "router": cmd_router,
+        "launch": cmd_launch,
+        "bench": {"solve": cmd_bench_solve, "rounds": cmd_bench_rounds},
+    }
     handler = handlers[args.command]
     if isinstance(handler, dict):
         handler = handler[args.bench]

@@ -4,7 +4,8 @@ one MPC step at a time by a fixed-step RK4 (§1 step 4).
 The autopilot flies the commanded output spline (agents.core.Plan) at its own rate:
 the marine vehicle through the feedback linearisation (34)-(35) so that ÿ = u (36),
 the unicycle through the flat inputs (40d,e). A plan is evaluated at τ = t − t0, so a
-plan re-issued by a fallback, or kept because no new command came, is flown on.
+plan re-issued by a fallback, or kept because no new command came, is flown on. The
+RK4 substeps of a step run as one compiled function (sim.stepper).
 """
 
 from __future__ import annotations
@@ -16,10 +17,10 @@ import numpy as np
 from agents.core import Plan
 from agents.hand import hand_state
 from agents.splines import Basis
-from sim.integrator import rk4_step
-from sim.marine import MarineParams, marine_autopilot, marine_rhs
+from sim.marine import MarineParams
 from sim.scenario import Scenario
-from sim.unicycle import unicycle_inputs, unicycle_rhs
+from sim.stepper import FleetStepper
+from sim.unicycle import unicycle_inputs
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,14 @@ class PlantCore:
                 tuple(scn.marine.current),
             )
         self._stage_maps: dict[int, np.ndarray] = {}
+        self.stepper = FleetStepper(
+            scn.vehicles,
+            self.n_sub,
+            self.h,
+            self.params if self.marine else None,
+            scn.plant.kp,
+            scn.plant.kd,
+        )
 
     def initial_states(self) -> np.ndarray:
         ini = self.scn.initial
@@ -89,35 +98,23 @@ class PlantCore:
         S = np.stack([pl.S for pl in plans])  # (N, n)
         ref = np.einsum("dkin,inc->dkic", B, Y)  # (3, stages, N, 2)
         s_ref = np.einsum("dkin,in->dki", B[:2], S)
+        n = self.n_sub
         if self.marine:
-            p, kp, kd = self.params, self.scn.plant.kp, self.scn.plant.kd
-
-            def f(x: np.ndarray, tau: float) -> np.ndarray:
-                j = round((tau - t) / (self.h / 2))  # RK4 stage times are multiples of h/2
-                tau_cmd = marine_autopilot(x, ref[0, j], ref[1, j], ref[2, j], p, kp, kd)
-                return marine_rhs(x, tau_cmd, p)
+            X_next, X_sub = self.stepper(X, ref)
+            flat = X_sub.reshape(n * N, -1)
+            y, yd = hand_state(flat, self.params.L, np.asarray(self.params.current))
+            y, yd = y.reshape(n, N, 2), yd.reshape(n, N, 2)
+            kp, kd = self.scn.plant.kp, self.scn.plant.kd
+            r = ref[:, ::2][:, :n]
+            u = r[2] + kd * (r[1] - yd) + kp * (r[0] - y)
+            q = y
         else:
             u_ref = unicycle_inputs(ref[0].reshape(-1, 2), ref[1].reshape(-1, 2)).reshape(
                 ref[0].shape
             )
-
-            def f(x: np.ndarray, tau: float) -> np.ndarray:
-                return unicycle_rhs(x, u_ref[round((tau - t) / (self.h / 2))])
-
-        n = self.n_sub
-        q = np.empty((n, N, 2))
-        u = np.empty((n, N, 2))
-        for j in range(n):
-            tj = t + j * self.h
-            q[j] = self.controlled_point(X)
-            if self.marine:
-                y, yd = hand_state(X, p.L, np.asarray(p.current))
-                k = 2 * j
-                u[j] = ref[2, k] + kd * (ref[1, k] - yd) + kp * (ref[0, k] - y)
-            else:
-                u[j] = u_ref[2 * j]
-            X = rk4_step(f, X, tj, self.h)
+            X_next, X_sub = self.stepper(X, u_ref)
+            q, u = X_sub[:, :, :2].copy(), u_ref[::2][:n]
         samples = Samples(
             t=t + np.arange(n) * self.h, q=q, u=u, s=s_ref[0, ::2][:n], s_dot=s_ref[1, ::2][:n]
         )
-        return X, samples
+        return X_next, samples

@@ -12,7 +12,6 @@ from agents.central import CentralCore
 from agents.core import AgentCore, Memory, Plan
 from agents.formation import edges, neighbours, offsets
 from agents.paths import Path, make_path
-from agents.problem import LocalProblem
 from sim.plant import PlantCore, Samples
 from sim.scenario import Scenario
 
@@ -90,9 +89,10 @@ def simulate(
     runs before agent i's solve at step k (tests use it to break a solver)."""
     fleet = Fleet(scn)
     cfg = scn.controller
-    problem = LocalProblem(cfg)  # stateless between calls: the agents may share it
+    # One problem per agent, as in the networked run: the QP solver keeps its working
+    # set between calls, so a shared one would make the results depend on call order.
     cores = [
-        AgentCore(cfg, i, fleet.neighbours[i], fleet.offsets[i], fleet.path, problem)
+        AgentCore(cfg, i, fleet.neighbours[i], fleet.offsets[i], fleet.path)
         for i in range(scn.vehicles)
     ]
     plant = PlantCore(scn)

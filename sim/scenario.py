@@ -81,6 +81,24 @@ class InitialConfig:
 
 
 @dataclass(frozen=True)
+class NetworkConfig:
+    """How the processes meet over Zenoh, and how long they wait for each other.
+
+    Peer mode (the default, no router): the plant listens on `host:port`, agent i on
+    `host:port + 1 + i`, and every process connects to all of them, so a fleet started
+    by hand in any order finds itself. Client mode: every process connects to the
+    routers in `connect` and listens nowhere."""
+
+    mode: str = "peer"  # peer | client
+    host: str = "127.0.0.1"
+    port: int = 7447
+    connect: list[str] = field(default_factory=list)
+    lockstep_timeout: float = 30.0  # s per barrier wait in lockstep (a dead peer, not a slow one)
+    realtime_fraction: float = 0.5  # of a scaled step: how long the barrier and the plant wait
+    startup_timeout: float = 120.0  # s to wait for the other processes to come up
+
+
+@dataclass(frozen=True)
 class Scenario:
     run: RunConfig = field(default_factory=RunConfig)
     horizon: HorizonConfig = field(default_factory=HorizonConfig)
@@ -95,6 +113,7 @@ class Scenario:
     unicycle: UnicycleModel = field(default_factory=UnicycleModel)
     plant: PlantConfig = field(default_factory=PlantConfig)
     initial: InitialConfig = field(default_factory=InitialConfig)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
 
     @property
     def controller(self) -> ControllerConfig:
@@ -289,6 +308,17 @@ def check(s: Scenario) -> None:
         need(min(lv.d11, lv.d22, lv.d33) >= 0, "lauv", "damping must not be negative")
     need(s.plant.min_substeps >= 1, "plant.min_substeps", "must be at least 1")
     need(s.plant.max_substep > 0, "plant.max_substep", "must be positive")
+    net = s.network
+    need(net.mode in ("peer", "client"), "network.mode", "must be peer or client")
+    need(0 < net.port < 65536 - s.vehicles - 2, "network.port", "must be a free TCP port base")
+    need(
+        net.mode == "peer" or bool(net.connect),
+        "network.connect",
+        "client mode needs at least one router endpoint",
+    )
+    need(net.lockstep_timeout > 0, "network.lockstep_timeout", "must be positive")
+    need(0 < net.realtime_fraction < 1, "network.realtime_fraction", "must lie in (0, 1)")
+    need(net.startup_timeout > 0, "network.startup_timeout", "must be positive")
     n = s.vehicles
     ini = s.initial
     need(

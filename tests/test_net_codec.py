@@ -31,6 +31,7 @@ def cmd_msg(**kw) -> CmdMsg:
         "horizon": 50.0,
         "y": rng.normal(size=(N_Q, N)),
         "s": rng.normal(size=N),
+        "frame": rng.normal(size=3),
         "fallback": True,
     }
     return CmdMsg(**(fields | kw))

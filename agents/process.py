@@ -1,0 +1,205 @@
+"""The agent process shell: moves messages in and out of `AgentCore`, nothing else.
+
+Per step k (DESIGN §1): wait for x_i(t_k) from the plant, solve (25), publish cmd_i(k)
+at once, send w_i→j to every neighbour, wait at the neighbour barrier, relax z (29).
+The shell does not know whether its bus is in memory or Zenoh.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from agents.config import ControllerConfig
+from agents.core import AgentCore, Plan
+from agents.flat import Frame
+from agents.formation import edges, neighbours, offsets
+from agents.paths import make_path
+from net import keys
+from net.barrier import NeighbourBarrier
+from net.bus import Bus
+from net.codec import Decoder, Rejected, encode
+from net.drops import DropCounter
+from net.membership import Membership
+from net.messages import AdmmMsg, CmdMsg, MetricsMsg, StateMsg
+
+log = logging.getLogger("flotilla.agent")
+
+
+def plan_to_msg(plan: Plan, sender: int, degree: int, horizon: float) -> CmdMsg:
+    return CmdMsg(
+        step=plan.step,
+        t0=plan.t0,
+        sender=sender,
+        degree=degree,
+        horizon=horizon,
+        y=plan.Y.T,
+        s=plan.S,
+        frame=np.array([*plan.frame.origin, plan.frame.theta]),
+        fallback=plan.fallback,
+    )
+
+
+def msg_to_plan(msg: CmdMsg) -> Plan:
+    frame = Frame(msg.frame[:2].copy(), float(msg.frame[2]))
+    return Plan(msg.step, msg.t0, msg.y.T.copy(), msg.s, frame, msg.fallback)
+
+
+@dataclass(frozen=True)
+class AgentTiming:
+    """How long the shell waits, by mode: lockstep waits (long) for every packet;
+    real time waits a fraction of the (scaled) step and acts on the newest state."""
+
+    realtime: bool
+    barrier_timeout: float  # s of wall clock per ADMM round
+    startup_timeout: float  # s to wait for the plant and the neighbours
+
+
+class Inbox:
+    """The newest state from the plant, handed over from zenoh's thread."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._state: StateMsg | None = None
+        self.closed = False
+
+    def put(self, msg: StateMsg) -> None:
+        with self._cond:
+            if self._state is None or msg.step > self._state.step:
+                self._state = msg
+            self._cond.notify_all()
+
+    def close(self) -> None:
+        with self._cond:
+            self.closed = True
+            self._cond.notify_all()
+
+    def take(self, after: int, newest: bool) -> StateMsg | None:
+        """The state of step after + 1 (lockstep) or the newest after `after` (real
+        time); None once closed."""
+        with self._cond:
+            while not self.closed:
+                s = self._state
+                if s is not None and s.step > after and (newest or s.step == after + 1):
+                    return s
+                self._cond.wait(0.5)
+            return None
+
+
+def make_core(cfg: ControllerConfig, agent: int) -> AgentCore:
+    """Agent `agent`'s core with its problem built. CasADi's expression graphs are not
+    thread-safe: build cores one at a time, before any thread runs them."""
+    offs = offsets(cfg.formation)
+    nbrs = neighbours(len(offs), edges(cfg.graph, offs))[agent]
+    return AgentCore(cfg, agent, nbrs, offs[agent], make_path(cfg.path.kind, **cfg.path.params))
+
+
+def run_agent(
+    core: AgentCore,
+    bus: Bus,
+    fleet: str,
+    steps: int,
+    s_init: float,
+    n_x: int,
+    timing: AgentTiming,
+) -> int:
+    """Run the agent until the plant's last step; returns the exit status."""
+    cfg, agent, nbrs = core.cfg, core.agent, core.neighbours
+    n = core.flat.basis.n
+    decoder = Decoder(2, n, n_x)
+    drops = DropCounter(logging.getLogger(f"flotilla.agent.{agent}"))
+    barrier: NeighbourBarrier[np.ndarray] = NeighbourBarrier(nbrs, timing.barrier_timeout, drops)
+    inbox = Inbox()
+    current = {"step": 0}
+
+    def on_state(key: str, payload: bytes) -> None:
+        try:
+            msg = decoder.decode(key, payload, current["step"])
+        except Rejected as e:
+            drops.count(e.reason, f"{key}: {e.detail}")
+            return
+        inbox.put(msg)
+
+    def on_admm(key: str, payload: bytes) -> None:
+        try:
+            msg = decoder.decode(key, payload, current["step"])
+        except Rejected as e:
+            drops.count(e.reason, f"{key}: {e.detail}")
+            return
+        barrier.offer(msg.sender, msg.step, msg.round, msg.w)
+
+    def on_alive(key: str, alive: bool) -> None:
+        if key == keys.alive(fleet, "plant", 0) and not alive:
+            inbox.close()
+
+    subs = [
+        bus.subscribe(keys.state(fleet, agent), on_state),
+        bus.subscribe(keys.admm_inbox(fleet, agent), on_admm),
+    ]
+    members = Membership(bus, keys.prefix(fleet), drops)
+    token = bus.declare_alive(keys.alive(fleet, "agent", agent))
+    expected = {keys.member("plant", 0), *(keys.member("agent", j) for j in nbrs)}
+    if not members.wait_for(expected, timing.startup_timeout):
+        missing = sorted(expected - members.alive())
+        log.error("agent %d: gave up waiting for %s", agent, ", ".join(missing))
+        return 3
+    plant_watch = bus.watch_alive(keys.alive(fleet, "plant", 0), on_alive)
+    log.info("agent %d: ready, neighbours %s", agent, nbrs)
+
+    rounds0 = max(1, cfg.admm.K_init)
+    h = cfg.horizon
+    mem, last, status = None, -1, 0
+    admm_keys = {j: keys.admm(fleet, agent, j) for j in nbrs}
+    cmd_key, plan_key = keys.cmd(fleet, agent), keys.plan(fleet, agent)
+    metrics_key = keys.metrics(fleet, agent)
+    while True:
+        msg = inbox.take(last, newest=timing.realtime)
+        if msg is None:
+            if last < steps - 1:
+                log.error("agent %d: the plant went away at step %d of %d", agent, last + 1, steps)
+                status = 4
+            break
+        k, x = msg.step, msg.x
+        if k >= steps:
+            break
+        current["step"] = k
+        if mem is None:
+            mem = core.start(x, s_init)
+        first = k == 0 or last < 0
+        solve_ms, barrier_ms, sent = 0.0, 0.0, 0
+        rounds = rounds0 if first else 1
+        for r in range(rounds):
+            out = core.plan(mem, x, msg.t, k, advance=not first and r == 0)
+            solve_ms += out.solve_ms
+            if r == rounds - 1:
+                cmd = encode(plan_to_msg(out.plan, agent, h.degree, h.T))
+                bus.publish(cmd_key, cmd)
+                bus.publish(plan_key, cmd)
+            for j, w in out.outbox.items():
+                packet = encode(AdmmMsg(k, r, agent, j, w))
+                bus.publish(admm_keys[j], packet)
+                sent += len(packet)
+            t0 = time.perf_counter()
+            got = barrier.wait(k, r)
+            barrier_ms += (time.perf_counter() - t0) * 1e3
+            mem = core.absorb(out.memory, got)
+        bus.publish(
+            metrics_key,
+            encode(
+                MetricsMsg(
+                    k, agent, solve_ms, barrier_ms, sent, out.memory.fallbacks, drops.total()
+                )
+            ),
+        )
+        last = k
+    for s in (*subs, plant_watch):
+        s.undeclare()
+    members.close()
+    token.undeclare()
+    if drops.total():
+        log.info("agent %d: dropped %s", agent, drops.snapshot())
+    return status

@@ -1,0 +1,171 @@
+"""`flotilla launch`: the plant and every agent as separate OS processes.
+
+The launcher only starts, watches and stops: the processes meet over Zenoh exactly as
+they do when started by hand in separate terminals. It prefixes their logs, reports
+readiness from liveliness tokens, stops everything on Ctrl-C, SIGTERM, the end of the
+run or the death of any one process (named, with a non-zero exit), and leaves no
+orphans: the children are asked by the kernel to terminate if the launcher dies.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from net import keys
+from net.bus import ZenohBus
+from net.membership import Membership
+from sim.netcfg import zenoh_config
+from sim.scenario import Scenario
+
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:
+    """Runs in the child before exec: SIGTERM when the launcher goes, however it goes."""
+    libc = ctypes.CDLL("libc.so.6", use_errno=True)
+    libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen
+
+    def describe_exit(self) -> str:
+        rc = self.proc.returncode
+        if rc is not None and rc < 0:
+            return f"killed by {signal.Signals(-rc).name}"
+        return f"exit status {rc}"
+
+
+def _pump(child: Child, out) -> None:
+    for line in child.proc.stdout:  # type: ignore[union-attr]
+        out.write(f"[{child.name}] {line}")
+        out.flush()
+
+
+def launch(
+    scn: Scenario,
+    cli_args: Sequence[str],
+    extra: dict[str, Sequence[str]] | None = None,
+    out=sys.stdout,
+) -> int:
+    """Start `flotilla plant` and `flotilla agent --id i` with the same scenario
+    arguments `cli_args`; `extra` adds arguments per role ("plant", "agent")."""
+    extra = extra or {}
+    base = [sys.executable, "-m", "sim.cli"]
+    specs = [("plant", [*base, "plant", *cli_args, *extra.get("plant", ())])]
+    specs += [
+        (f"agent {i}", [*base, "agent", *cli_args, "--id", str(i), *extra.get("agent", ())])
+        for i in range(scn.vehicles)
+    ]
+    children: list[Child] = []
+    stop = threading.Event()
+    received: list[int] = []
+
+    def on_signal(signum, frame) -> None:
+        received.append(signum)
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        for name, cmd in specs:
+            proc = subprocess.Popen(
+                cmd,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+                bufsize=1,
+                preexec_fn=_die_with_parent,
+            )
+            child = Child(name, proc)
+            children.append(child)
+            threading.Thread(target=_pump, args=(child, out), daemon=True).start()
+        pids = ", ".join(f"{c.name}={c.proc.pid}" for c in children)
+        out.write(f"flotilla launch: started {pids}\n")
+        _report_ready(scn, children, stop, out)
+        return _supervise(children, stop, received, out)
+    finally:
+        _stop_all(children)
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _report_ready(scn: Scenario, children: list[Child], stop: threading.Event, out) -> None:
+    """Readiness from the processes' liveliness tokens, not from sleeping."""
+    bus = ZenohBus.open(zenoh_config(scn, None))
+    members = Membership(bus, keys.prefix(scn.run.fleet))
+    expected = {keys.member("plant", 0)} | {keys.member("agent", i) for i in range(scn.vehicles)}
+    t0 = time.monotonic()
+    try:
+        while not stop.is_set() and all(c.proc.poll() is None for c in children):
+            if members.wait_for(expected, 0.2):
+                out.write(
+                    f"flotilla launch: all {len(expected)} processes ready after "
+                    f"{time.monotonic() - t0:.1f} s\n"
+                )
+                return
+    finally:
+        members.close()
+        bus.close()
+
+
+def _supervise(children: list[Child], stop: threading.Event, received: list[int], out) -> int:
+    plant = children[0]
+    while not stop.is_set():
+        for c in children:
+            rc = c.proc.poll()
+            if rc is None:
+                continue
+            if rc != 0:
+                out.write(
+                    f"flotilla launch: {c.name} (pid {c.proc.pid}) died: "
+                    f"{c.describe_exit()}; stopping the fleet\n"
+                )
+                return 1
+        if plant.proc.returncode == 0:
+            return _finish(children, out)
+        time.sleep(0.05)
+    out.write(f"flotilla launch: {signal.Signals(received[0]).name}, stopping the fleet\n")
+    return 128 + received[0]
+
+
+def _finish(children: list[Child], out, timeout: float = 15.0) -> int:
+    """The plant is done: the agents see its last state and leave."""
+    deadline = time.monotonic() + timeout
+    for c in children[1:]:
+        try:
+            c.proc.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            out.write(f"flotilla launch: {c.name} did not stop after the run\n")
+            return 1
+        if c.proc.returncode != 0:
+            out.write(f"flotilla launch: {c.name} ended with {c.describe_exit()}\n")
+            return 1
+    out.write("flotilla launch: run complete\n")
+    return 0
+
+
+def _stop_all(children: list[Child], grace: float = 3.0) -> None:
+    for c in children:
+        if c.proc.poll() is None:
+            c.proc.terminate()
+    deadline = time.monotonic() + grace
+    for c in children:
+        try:
+            c.proc.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            c.proc.kill()
+            c.proc.wait()
+
+
+def default_out(scn: Scenario) -> Path:
+    return Path("runs") / scn.run.name

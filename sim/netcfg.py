@@ -1,0 +1,34 @@
+"""Zenoh endpoints of every process of a fleet, from the scenario and the command line."""
+
+from __future__ import annotations
+
+from net.session import ZenohConfig
+from sim.scenario import Scenario
+
+
+def endpoints(scn: Scenario) -> list[str]:
+    """Peer mode's listening endpoints: the plant's first, then agent i's."""
+    net = scn.network
+    return [f"tcp/{net.host}:{net.port + k}" for k in range(scn.vehicles + 1)]
+
+
+def zenoh_config(
+    scn: Scenario,
+    own: int | None,
+    mode: str | None = None,
+    listen: list[str] | None = None,
+    connect: list[str] | None = None,
+) -> ZenohConfig:
+    """The session of one process: `own` is its index in `endpoints` (0 the plant,
+    1 + i agent i) or None for a process that only watches (logger, launcher, tests)."""
+    net = scn.network
+    mode = mode or net.mode
+    if mode == "client":
+        return ZenohConfig(
+            "client", listen=list(listen or []), connect=list(connect or net.connect)
+        )
+    eps = endpoints(scn)
+    mine = [eps[own]] if own is not None else [f"tcp/{net.host}:0"]
+    listen = list(listen or mine)
+    connect = list(connect or [e for e in eps if e not in listen] + net.connect)
+    return ZenohConfig("peer", listen=listen, connect=connect)

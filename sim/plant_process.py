@@ -1,0 +1,175 @@
+"""The plant process shell: publishes states, collects commands, advances the physics.
+
+Lockstep: step k starts when every agent's cmd(k) is in (or a long timeout), so the
+run is deterministic and reproduces the in-process run. Real time: steps start on a
+wall clock scaled by `speed`; a command that misses its deadline is a missed deadline,
+counted, and that vehicle flies on along its previous plan.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from agents.core import Plan
+from agents.flat import Frame
+from agents.process import msg_to_plan
+from net import keys
+from net.barrier import NeighbourBarrier
+from net.bus import Bus
+from net.codec import Decoder, Rejected, encode
+from net.drops import DropCounter
+from net.membership import Membership
+from net.messages import CmdMsg, MetricsMsg, StateMsg
+from sim.output import write_run
+from sim.plant import PlantCore
+from sim.runner import RunLog, StepRecord
+from sim.scenario import Scenario
+
+log = logging.getLogger("flotilla.plant")
+
+
+@dataclass(frozen=True)
+class PlantTiming:
+    realtime: bool
+    speed: float  # simulated seconds per wall-clock second, real time only
+    cmd_timeout: float  # s of wall clock to wait for the commands of a step
+    startup_timeout: float
+
+
+@dataclass
+class PlantReport:
+    """What the plant measured, for `bench rounds` and the real-time report."""
+
+    step_ms: list[float] = field(default_factory=list)  # wall time of every step
+    wait_ms: list[float] = field(default_factory=list)  # waiting for the commands
+    integrate_ms: list[float] = field(default_factory=list)
+    missed: list[list[int]] = field(default_factory=list)  # vehicles late, per step
+    metrics: dict[tuple[int, int], MetricsMsg] = field(default_factory=dict)
+    dropped: dict[str, int] = field(default_factory=dict)
+    summary: dict | None = None
+
+
+def hold_plan(plant: PlantCore, X: np.ndarray, i: int, t: float) -> Plan:
+    """Before any command: hold the controlled point where it is (a constant spline)."""
+    n = plant.basis.n
+    q = plant.controlled_point(X[i : i + 1])[0]
+    if plant.marine:
+        return Plan(-1, t, np.tile(q, (n, 1)), np.zeros(n), Frame(np.zeros(2), 0.0), True)
+    return Plan(-1, t, np.zeros((n, 2)), np.zeros(n), Frame(q, float(X[i, 2])), True)
+
+
+def run_plant(
+    scn: Scenario, bus: Bus, steps: int, timing: PlantTiming, out: Path | None
+) -> tuple[int, PlantReport]:
+    plant = PlantCore(scn)
+    fleet, N = scn.run.fleet, scn.vehicles
+    X = plant.initial_states()
+    decoder = Decoder(2, plant.basis.n, X.shape[1])
+    drops = DropCounter(logging.getLogger("flotilla.plant"))
+    cmds: NeighbourBarrier[CmdMsg] = NeighbourBarrier(list(range(N)), timing.cmd_timeout, drops)
+    report = PlantReport()
+    lock = threading.Lock()
+    current = {"step": 0}
+
+    def on_cmd(key: str, payload: bytes) -> None:
+        try:
+            msg = decoder.decode(key, payload, current["step"])
+        except Rejected as e:
+            drops.count(e.reason, f"{key}: {e.detail}")
+            return
+        cmds.offer(msg.sender, msg.step, 0, msg)
+
+    def on_metrics(key: str, payload: bytes) -> None:
+        try:
+            msg = decoder.decode(key, payload, 0)
+        except Rejected as e:
+            drops.count(e.reason, f"{key}: {e.detail}")
+            return
+        with lock:
+            report.metrics[msg.step, msg.sender] = msg
+
+    subs = [
+        bus.subscribe(f"{keys.prefix(fleet)}/{keys.Kind.CMD}/*", on_cmd),
+        bus.subscribe(f"{keys.prefix(fleet)}/{keys.Kind.METRICS}/*", on_metrics),
+    ]
+    members = Membership(bus, keys.prefix(fleet), drops)
+    token = bus.declare_alive(keys.alive(fleet, "plant", 0))
+    agents = {keys.member("agent", i) for i in range(N)}
+    if not members.wait_for(agents, timing.startup_timeout):
+        missing = ", ".join(sorted(agents - members.alive()))
+        log.error("plant: gave up waiting for %s", missing)
+        return 3, report
+    log.info(
+        "plant: %d agents up, %d steps, %s",
+        N,
+        steps,
+        f"real time x{timing.speed:g}" if timing.realtime else "lockstep",
+    )
+
+    dt = scn.horizon.dt
+    plans: list[Plan] = [hold_plan(plant, X, i, 0.0) for i in range(N)]
+    runlog = RunLog()
+    state_keys = [keys.state(fleet, i) for i in range(N)]
+    period = dt / timing.speed
+    t_start = last_start = time.perf_counter()
+    for k in range(steps):
+        t = k * dt
+        if timing.realtime:
+            # Steps start on the clock, not when the previous one finished.
+            delay = t_start + k * period - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+        t_step = time.perf_counter()
+        current["step"] = k
+        for i in range(N):
+            bus.publish(state_keys[i], encode(StateMsg(k, t, i, X[i])))
+        got = cmds.wait(k, 0)
+        t_got = time.perf_counter()
+        late = [i for i in range(N) if i not in got]
+        for i, msg in got.items():
+            plans[i] = msg_to_plan(msg)
+        X, samples = plant.advance(X, t, plans)
+        t_done = time.perf_counter()
+        records = [StepRecord(0.0, i in late or plans[i].fallback, 0) for i in range(N)]
+        runlog.add(samples, records, list(plans))
+        report.wait_ms.append((t_got - t_step) * 1e3)
+        report.integrate_ms.append((t_done - t_got) * 1e3)
+        report.missed.append(late)
+        if k:
+            report.step_ms.append((t_step - last_start) * 1e3)
+        last_start = t_step
+    for i in range(N):  # the final state tells the agents the run is over
+        bus.publish(state_keys[i], encode(StateMsg(steps, steps * dt, i, X[i])))
+    _collect_metrics(report, lock, steps, N, timeout=5.0)
+    for k, recs in enumerate(runlog.steps):
+        for i, rec in enumerate(recs):
+            m = report.metrics.get((k, i))
+            rec.solve_ms = m.solve_ms if m else float("nan")
+    report.dropped = drops.snapshot()
+    report.summary = write_run(scn, runlog, out)
+    for s in subs:
+        s.undeclare()
+    members.close()
+    token.undeclare()
+    missed = sum(len(m) for m in report.missed)
+    if missed:
+        log.warning("plant: %d missed command deadlines", missed)
+    return 0, report
+
+
+def _collect_metrics(
+    report: PlantReport, lock: threading.Lock, steps: int, N: int, timeout: float
+) -> None:
+    """Metrics of the last steps may still be on their way: wait a little for them."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with lock:
+            if all((k, i) in report.metrics for k in range(steps) for i in range(N)):
+                return
+        time.sleep(0.02)

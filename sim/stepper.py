@@ -1,0 +1,118 @@
+"""One MPC step of the whole fleet's plant as a single compiled CasADi function.
+
+The numpy plant loop (sim.plant.PlantCore.advance) pays the interpreter's overhead on
+every right-hand-side call: 4 n_sub calls of eq. (31) with the autopilot (34)-(36), or of
+eq. (37), per step. Here the same RK4 substeps are traced once, by running
+sim.integrator.rk4_step and the model functions unchanged on object arrays of CasADi
+scalars, so the compiled graph performs the numpy loop's arithmetic in the same order.
+A step then costs one evaluation through a zero-copy buffer.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from agents.sqp import Buffered
+from sim.integrator import rk4_step
+from sim.marine import MarineParams, marine_autopilot, marine_rhs
+from sim.unicycle import unicycle_rhs
+
+
+def _symbols(name: str, shape: tuple[int, ...]) -> tuple[ca.SX, np.ndarray]:
+    """A flat SX vector and the same scalars as an object array of `shape`, in C order, so
+    that the vector's nonzeros line up with a C-contiguous numpy array's memory."""
+    flat = ca.SX.sym(name, int(np.prod(shape)))
+    return flat, np.array([flat[k] for k in range(flat.numel())], dtype=object).reshape(shape)
+
+
+def _flatten(a: np.ndarray) -> ca.SX:
+    return ca.vertcat(*a.ravel())
+
+
+class FleetStepper:
+    """n_sub RK4 substeps of the whole fleet with the autopilot in the loop, as one CasADi
+    function built once (the per-step path only copies arrays in and out)."""
+
+    def __init__(
+        self,
+        vehicles: int,
+        n_sub: int,
+        h: float,
+        marine: MarineParams | None,
+        kp: float = 0.0,
+        kd: float = 0.0,
+    ) -> None:
+        """Trace and compile the step.
+
+        Args:
+            vehicles: fleet size N.
+            n_sub: RK4 substeps per call.
+            h: substep length (s).
+            marine: coefficients of eq. (31) with the autopilot (34)-(36); None for the
+                unicycle (37).
+            kp, kd: autopilot gains of eq. (36); unused for the unicycle.
+        """
+        N, self.n_sub = vehicles, n_sub
+        self.n_x = 6 if marine is not None else 3
+        stages = 2 * n_sub + 1
+        ref_shape = (3, stages, N, 2) if marine is not None else (stages, N, 2)
+        x_sym, x0 = _symbols("x", (N, self.n_x))
+        r_sym, ref = _symbols("ref", ref_shape)
+
+        def stage(tau: float) -> int:
+            # RK4 samples at multiples of h/2 from the step start (t = 0 while tracing).
+            return round(tau / (h / 2))
+
+        if marine is not None:
+
+            def f(x: np.ndarray, tau: float) -> np.ndarray:
+                j = stage(tau)
+                cmd = marine_autopilot(x, ref[0, j], ref[1, j], ref[2, j], marine, kp, kd)
+                return marine_rhs(x, cmd, marine)
+        else:
+
+            def f(x: np.ndarray, tau: float) -> np.ndarray:
+                return unicycle_rhs(x, ref[stage(tau)])
+
+        X = x0
+        subs = []
+        for j in range(n_sub):
+            subs.append(X)
+            X = rk4_step(f, X, j * h, h)
+        # The model functions recompute cos ψ, sin ψ and the hand state for every call;
+        # merging the repeats cuts the virtual machine's work by a fifth (identical
+        # subexpressions, so the results do not change).
+        fun = ca.Function(
+            "fleet_step",
+            [x_sym, r_sym],
+            [_flatten(X), _flatten(np.stack(subs))],
+            {"cse": True},
+        )
+        self._x = np.zeros((N, self.n_x))
+        self._ref = np.zeros(ref_shape)
+        # reshape(-1) of a C-contiguous array is a view: writing the 2-D and 4-D arrays
+        # writes the buffer CasADi reads.
+        self._fun = Buffered(fun, {0: self._x.reshape(-1), 1: self._ref.reshape(-1)})
+        self._x_next = self._fun.res[0].reshape(N, self.n_x)
+        self._x_sub = self._fun.res[1].reshape(n_sub, N, self.n_x)
+
+    def __call__(self, X: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """X: (N, n_x) states at the step start (n_x = 6 marine, 3 unicycle).
+        ref: marine: (3, 2*n_sub + 1, N, 2) hand position / velocity / acceleration references at
+             the stage times t + j*h/2 (j = 0 .. 2 n_sub); unicycle: (2*n_sub + 1, N, 2) inputs
+             [u1, u2] at the same stage times.
+        Returns (X_next (N, n_x), X_sub (n_sub, N, n_x): the states at the start of each substep,
+        X_sub[0] = X)."""
+        # Assignment would broadcast, e.g. unicycle-shaped inputs over all three marine
+        # references, so shapes are checked rather than left to numpy.
+        if np.shape(X) != self._x.shape or np.shape(ref) != self._ref.shape:
+            raise ValueError(
+                f"expected X {self._x.shape} and ref {self._ref.shape}, "
+                f"got {np.shape(X)} and {np.shape(ref)}"
+            )
+        self._x[...] = X
+        self._ref[...] = ref
+        self._fun()
+        # Copies, so that a caller's arrays survive the next call.
+        return self._x_next.copy(), self._x_sub.copy()
