@@ -239,9 +239,9 @@ def cmd_plant(args: argparse.Namespace) -> int:
         steps_ms = np.asarray(report.step_ms)
         if len(steps_ms):
             print(
-                f"plant: {len(report.missed)} steps, period median "
-                f"{np.median(steps_ms):.3f} ms, missed command deadlines {missed}, "
-                f"dropped packets {sum(report.dropped.values())}"
+                f"plant: period median {np.median(steps_ms):.3f} ms, wall "
+                f"{steps_ms.sum() / 1e3:.3f} s for {len(report.missed)} steps, missed command "
+                f"deadlines {missed}, dropped packets {sum(report.dropped.values())}"
             )
     if args.report:
         args.report.parent.mkdir(parents=True, exist_ok=True)
