@@ -170,10 +170,12 @@ def run_agent(
         if mem is None:
             mem = core.start(x, s_init)
         first = k == 0 or last < 0
-        solve_ms, barrier_ms, sent = 0.0, 0.0, 0
+        solve_ms, compute_ms, barrier_ms, sent = 0.0, 0.0, 0.0, 0
         rounds = rounds0 if first else 1
         for r in range(rounds):
+            t0 = time.perf_counter()
             out = core.plan(mem, x, msg.t, k, advance=not first and r == 0)
+            compute_ms += (time.perf_counter() - t0) * 1e3
             solve_ms += out.solve_ms
             if r == rounds - 1:
                 cmd = encode(plan_to_msg(out.plan, agent, h.degree, h.T))
@@ -185,13 +187,22 @@ def run_agent(
                 sent += len(packet)
             t0 = time.perf_counter()
             got = barrier.wait(k, r)
-            barrier_ms += (time.perf_counter() - t0) * 1e3
+            t1 = time.perf_counter()
             mem = core.absorb(out.memory, got)
+            barrier_ms += (t1 - t0) * 1e3
+            compute_ms += (time.perf_counter() - t1) * 1e3
         bus.publish(
             metrics_key,
             encode(
                 MetricsMsg(
-                    k, agent, solve_ms, barrier_ms, sent, out.memory.fallbacks, drops.total()
+                    k,
+                    agent,
+                    solve_ms,
+                    compute_ms,
+                    barrier_ms,
+                    sent,
+                    out.memory.fallbacks,
+                    drops.total(),
                 )
             ),
         )

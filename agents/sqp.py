@@ -107,6 +107,11 @@ class GaussNewtonSQP:
         self._qp = Buffered(qp, {2: self._oracle.res[3]})
         self.max_iter, self.tol = max_iter, tol
 
+    def _violation_sum(self, g: np.ndarray) -> float:
+        if not self.n_g:
+            return 0.0
+        return float(np.maximum(np.maximum(self.lbg - g, g - self.ubg), 0.0).sum())
+
     def _merit_at(self, x: np.ndarray, p: np.ndarray) -> tuple[float, float, float]:
         """(‖r‖², ℓ1 violation, worst violation) at x."""
         self._merit.args[0][:] = x
@@ -131,6 +136,7 @@ class GaussNewtonSQP:
         lam_g = np.zeros(self.n_g) if lam_g0 is None else lam_g0.copy()
         o, q = self._oracle, self._qp
         o.args[1][:] = p
+        converged = False
         for it in range(1, self.max_iter + 1):
             o.args[0][:] = x
             o()
@@ -156,12 +162,18 @@ class GaussNewtonSQP:
             d, lam_g = q.res[0].copy(), q.res[2].copy()
             if not np.all(np.isfinite(d)):
                 return Result(x, lam_g, False, it, "non-finite step")
+            if np.max(np.abs(d)) <= self.tol * (1.0 + np.max(np.abs(x))):
+                # Converged: a step this small is below the merit function's round-off.
+                x = np.clip(x + d, lbx, ubx)
+                converged = True
+                break
             # Merit differences: φ is quadratic, so its change along d is exact from its
             # gradient and Hessian, free of the cancellation of two large values.
             mu = 1.0 + (float(np.abs(lam_g).max()) if self.n_g else 0.0)
             Hphi = o.res[5].reshape((n, n), order="F")
             dphi1, dphi2 = float(gphi @ d), float(d @ Hphi @ d) / 2
-            rr0, viol0, _ = self._merit_at(x, p)
+            rr0 = float(r @ r)
+            viol0 = self._violation_sum(g)
             slope = min(float(grad @ d) - mu * viol0, 0.0)
             t = 1.0
             for _ in range(12):
@@ -171,9 +183,7 @@ class GaussNewtonSQP:
                     break
                 t *= 0.5
             x = np.clip(x + t * d, lbx, ubx)
-            if np.max(np.abs(t * d)) <= self.tol * (1.0 + np.max(np.abs(x))):
-                break
-        status = "converged" if it < self.max_iter else "max_iter"
+        status = "converged" if converged else "max_iter"
         if self._merit_at(x, p)[2] > FEAS_TOL:
             x = self._restore(x, p, lbx, ubx)
             status += ", restored"

@@ -96,6 +96,7 @@ _METRICS = _Schema(
         _Field("step", "k", int),
         _Field("sender", "i", int),
         _Field("solve_ms", "sm", float),
+        _Field("compute_ms", "cm", float),
         _Field("barrier_ms", "bm", float),
         _Field("bytes_sent", "bs", int),
         _Field("fallbacks", "fb", int),

@@ -59,7 +59,8 @@ class MetricsMsg:
 
     step: int
     sender: int
-    solve_ms: float
+    solve_ms: float  # the local solver (25)
+    compute_ms: float  # the whole local step: warm start, path fit, solve, relaxation (29)
     barrier_ms: float
     bytes_sent: int
     fallbacks: int

@@ -253,10 +253,18 @@ def cmd_plant(args: argparse.Namespace) -> int:
                     "integrate_ms": report.integrate_ms,
                     "missed": report.missed,
                     "dropped": report.dropped,
-                    "solve_ms": [
-                        [m.solve_ms for (k2, _), m in sorted(report.metrics.items()) if k2 == k]
-                        for k in range(len(report.missed))
-                    ],
+                    **{
+                        field: [
+                            [
+                                getattr(report.metrics[k, i], field, None)
+                                if (k, i) in report.metrics
+                                else None
+                                for i in range(scn.vehicles)
+                            ]
+                            for k in range(len(report.missed))
+                        ]
+                        for field in ("solve_ms", "compute_ms")
+                    },
                 }
             )
         )
@@ -306,6 +314,7 @@ def cmd_bench_rounds(args: argparse.Namespace) -> int:
     import os
     import tempfile
 
+    from sim.inprocess import run_shells
     from sim.launch import launch
 
     scn = load(args.scenario, args.overrides)
@@ -328,8 +337,13 @@ def cmd_bench_rounds(args: argparse.Namespace) -> int:
     cores = min(scn.vehicles, os.cpu_count() or 1)
     # Step k's period runs from state k to state k+1; step 0 holds the K_init rounds.
     step = np.asarray(rep["step_ms"][1:])
-    solve = np.array([sum(s) / cores for s in rep["solve_ms"][1:-1]])
+    # The agents' whole local step (warm start, path fit, solve, relaxation) is the
+    # solve part; six agents share the cores, so their work is spread over them.
+    solve = np.array([sum(s) / cores for s in rep["compute_ms"][1:-1]])
     overhead = step - solve
+    # The same run in one process over the in-memory bus, start-up excluded alike.
+    inproc_s = float(np.sum(run_shells(scn, args.steps).step_ms)) / 1e3
+    zenoh_s = float(np.sum(rep["step_ms"])) / 1e3
     result = {
         "scenario": scn.run.name,
         "agents": scn.vehicles,
@@ -340,7 +354,9 @@ def cmd_bench_rounds(args: argparse.Namespace) -> int:
         "overhead_ms_median": float(np.median(overhead)),
         "overhead_ms_p99": float(np.percentile(overhead, 99)),
         "plant_ms_median": float(np.median(rep["integrate_ms"][1:])),
-        "run_s": float(np.sum(rep["step_ms"])) / 1e3,
+        "run_s": zenoh_s,
+        "inprocess_run_s": inproc_s,
+        "run_ratio": zenoh_s / inproc_s,
     }
     if args.json:
         print(json.dumps(result))
@@ -353,7 +369,11 @@ def cmd_bench_rounds(args: argparse.Namespace) -> int:
             f"  step {result['step_ms_median']:.3f} ms = solves {result['solve_ms_median']:.3f}"
             f" ms + overhead {result['overhead_ms_median']:.3f} ms (p99 "
             f"{result['overhead_ms_p99']:.3f}); plant integration "
-            f"{result['plant_ms_median']:.3f} ms; whole run {result['run_s']:.2f} s"
+            f"{result['plant_ms_median']:.3f} ms"
+        )
+        print(
+            f"  whole run {zenoh_s:.2f} s over Zenoh, {inproc_s:.2f} s in one process "
+            f"(ratio {result['run_ratio']:.2f})"
         )
     return 0
 

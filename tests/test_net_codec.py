@@ -91,7 +91,14 @@ def test_cmd_round_trip_on_cmd_and_plan_keys():
 
 def test_metrics_round_trip():
     msg = MetricsMsg(
-        step=9, sender=0, solve_ms=0.4, barrier_ms=1.25, bytes_sent=4096, fallbacks=1, dropped=2
+        step=9,
+        sender=0,
+        solve_ms=0.4,
+        compute_ms=0.6,
+        barrier_ms=1.25,
+        bytes_sent=4096,
+        fallbacks=1,
+        dropped=2,
     )
     got = decoder().decode(keys.metrics(F, 0), encode(msg), current_step=9)
     assert isinstance(got, MetricsMsg)
@@ -260,7 +267,14 @@ def test_nonfinite_values(bad):
     assert rejection(keys.cmd(F, 3), encode(cmd_msg(t0=bad))).reason == "nonfinite"
     metrics = encode(
         MetricsMsg(
-            step=1, sender=0, solve_ms=bad, barrier_ms=0.0, bytes_sent=0, fallbacks=0, dropped=0
+            step=1,
+            sender=0,
+            solve_ms=bad,
+            compute_ms=0.0,
+            barrier_ms=0.0,
+            bytes_sent=0,
+            fallbacks=0,
+            dropped=0,
         )
     )
     assert rejection(keys.metrics(F, 0), metrics).reason == "nonfinite"
@@ -280,7 +294,7 @@ def test_stale_step():
         (keys.admm(F, 1, 2), tamper(admm_msg(), r=-3)),
         (keys.cmd(F, 3), encode(cmd_msg(degree=N))),
         (keys.cmd(F, 3), encode(cmd_msg(horizon=0.0))),
-        (keys.metrics(F, 0), encode(MetricsMsg(1, 0, 0.1, 0.1, -5, 0, 0))),
+        (keys.metrics(F, 0), encode(MetricsMsg(1, 0, 0.1, 0.2, 0.1, -5, 0, 0))),
     ],
     ids=["negative-step", "negative-round", "degree-too-high", "zero-horizon", "negative-bytes"],
 )
