@@ -22,7 +22,7 @@ from agents.paths import make_path
 from net import keys
 from net.barrier import NeighbourBarrier
 from net.bus import Bus
-from net.codec import Decoder, Rejected, encode
+from net.codec import Decoder, encode, receive
 from net.drops import DropCounter
 from net.membership import Membership
 from net.messages import AdmmMsg, CmdMsg, MetricsMsg, StateMsg
@@ -117,20 +117,12 @@ def run_agent(
     current = {"step": 0}
 
     def on_state(key: str, payload: bytes) -> None:
-        try:
-            msg = decoder.decode(key, payload, current["step"])
-        except Rejected as e:
-            drops.count(e.reason, f"{key}: {e.detail}")
-            return
-        inbox.put(msg)
+        if msg := receive(decoder, drops, key, payload, current["step"]):
+            inbox.put(msg)
 
     def on_admm(key: str, payload: bytes) -> None:
-        try:
-            msg = decoder.decode(key, payload, current["step"])
-        except Rejected as e:
-            drops.count(e.reason, f"{key}: {e.detail}")
-            return
-        barrier.offer(msg.sender, msg.step, msg.round, msg.w)
+        if msg := receive(decoder, drops, key, payload, current["step"]):
+            barrier.offer(msg.sender, msg.step, msg.round, msg.w)
 
     def on_alive(key: str, alive: bool) -> None:
         if key == keys.alive(fleet, "plant", 0) and not alive:

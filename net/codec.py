@@ -15,10 +15,11 @@ import msgpack
 import numpy as np
 
 from net import keys
+from net.drops import DropCounter
 from net.messages import SCHEMA_VERSION, AdmmMsg, CmdMsg, Message, MetricsMsg, StateMsg
 from net.rejected import Rejected
 
-__all__ = ["Decoder", "Rejected", "encode"]
+__all__ = ["Decoder", "Rejected", "encode", "receive"]
 
 _ARRAY = np.ndarray
 _WIRE_DTYPE = np.dtype("<f8")
@@ -240,3 +241,14 @@ class Decoder:
                 raise Rejected(
                     "value", f"degree {values['degree']} needs more than {self.n} coefficients"
                 )
+
+
+def receive(
+    decoder: Decoder, drops: DropCounter, key: str, payload: bytes, current_step: int
+) -> Message | None:
+    """Decode a received packet, or count (and log once) why it was dropped."""
+    try:
+        return decoder.decode(key, payload, current_step)
+    except Rejected as e:
+        drops.count(e.reason, f"{key}: {e.detail}")
+        return None

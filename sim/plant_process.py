@@ -22,7 +22,7 @@ from agents.process import msg_to_plan
 from net import keys
 from net.barrier import NeighbourBarrier
 from net.bus import Bus
-from net.codec import Decoder, Rejected, encode
+from net.codec import Decoder, encode, receive
 from net.drops import DropCounter
 from net.membership import Membership
 from net.messages import CmdMsg, MetricsMsg, StateMsg
@@ -78,21 +78,13 @@ def run_plant(
     current = {"step": 0}
 
     def on_cmd(key: str, payload: bytes) -> None:
-        try:
-            msg = decoder.decode(key, payload, current["step"])
-        except Rejected as e:
-            drops.count(e.reason, f"{key}: {e.detail}")
-            return
-        cmds.offer(msg.sender, msg.step, 0, msg)
+        if msg := receive(decoder, drops, key, payload, current["step"]):
+            cmds.offer(msg.sender, msg.step, 0, msg)
 
     def on_metrics(key: str, payload: bytes) -> None:
-        try:
-            msg = decoder.decode(key, payload, 0)
-        except Rejected as e:
-            drops.count(e.reason, f"{key}: {e.detail}")
-            return
-        with lock:
-            report.metrics[msg.step, msg.sender] = msg
+        if msg := receive(decoder, drops, key, payload, 0):
+            with lock:
+                report.metrics[msg.step, msg.sender] = msg
 
     subs = [
         bus.subscribe(f"{keys.prefix(fleet)}/{keys.Kind.CMD}/*", on_cmd),
