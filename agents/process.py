@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 
 import numpy as np
@@ -106,8 +107,12 @@ def run_agent(
     s_init: float,
     n_x: int,
     timing: AgentTiming,
+    gate: AbstractContextManager | None = None,
 ) -> int:
-    """Run the agent until the plant's last step; returns the exit status."""
+    """Run the agent until the plant's last step; returns the exit status. `gate` is
+    held while the core computes: agents sharing one process (and one interpreter lock)
+    take turns, so each one's solve time is its own."""
+    gate = gate or nullcontext()
     cfg, agent, nbrs = core.cfg, core.agent, core.neighbours
     n = core.flat.basis.n
     decoder = Decoder(2, n, n_x)
@@ -165,9 +170,10 @@ def run_agent(
         solve_ms, compute_ms, barrier_ms, sent = 0.0, 0.0, 0.0, 0
         rounds = rounds0 if first else 1
         for r in range(rounds):
-            t0 = time.perf_counter()
-            out = core.plan(mem, x, msg.t, k, advance=not first and r == 0)
-            compute_ms += (time.perf_counter() - t0) * 1e3
+            with gate:
+                t0 = time.perf_counter()
+                out = core.plan(mem, x, msg.t, k, advance=not first and r == 0)
+                compute_ms += (time.perf_counter() - t0) * 1e3
             solve_ms += out.solve_ms
             if r == rounds - 1:
                 cmd = encode(plan_to_msg(out.plan, agent, h.degree, h.T))
@@ -179,10 +185,11 @@ def run_agent(
                 sent += len(packet)
             t0 = time.perf_counter()
             got = barrier.wait(k, r)
-            t1 = time.perf_counter()
-            mem = core.absorb(out.memory, got)
-            barrier_ms += (t1 - t0) * 1e3
-            compute_ms += (time.perf_counter() - t1) * 1e3
+            with gate:
+                t1 = time.perf_counter()
+                mem = core.absorb(out.memory, got)
+                barrier_ms += (t1 - t0) * 1e3
+                compute_ms += (time.perf_counter() - t1) * 1e3
         bus.publish(
             metrics_key,
             encode(

@@ -23,12 +23,13 @@ def run_shells(scn: Scenario, steps: int, out: Path | None = None) -> PlantRepor
     timing = AgentTiming(False, net.lockstep_timeout, net.startup_timeout)
     status: dict[str, int] = {}
     cores = [make_core(scn.controller, i) for i in range(scn.vehicles)]
+    gate = threading.Lock()
 
     def agent(i: int) -> None:
         bus = MemoryBus(hub)
         try:
             status[f"agent {i}"] = run_agent(
-                cores[i], bus, scn.run.fleet, steps, scn.run.s_init, n_x, timing
+                cores[i], bus, scn.run.fleet, steps, scn.run.s_init, n_x, timing, gate
             )
         finally:
             bus.close()
@@ -39,7 +40,12 @@ def run_shells(scn: Scenario, steps: int, out: Path | None = None) -> PlantRepor
     bus = MemoryBus(hub)
     try:
         code, report = run_plant(
-            scn, bus, steps, PlantTiming(False, 1.0, net.lockstep_timeout, net.startup_timeout), out
+            scn,
+            bus,
+            steps,
+            PlantTiming(False, 1.0, net.lockstep_timeout, net.startup_timeout),
+            out,
+            gate,
         )
     finally:
         bus.close()

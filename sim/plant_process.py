@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -65,8 +66,16 @@ def hold_plan(plant: PlantCore, X: np.ndarray, i: int, t: float) -> Plan:
 
 
 def run_plant(
-    scn: Scenario, bus: Bus, steps: int, timing: PlantTiming, out: Path | None
+    scn: Scenario,
+    bus: Bus,
+    steps: int,
+    timing: PlantTiming,
+    out: Path | None,
+    gate: AbstractContextManager | None = None,
 ) -> tuple[int, PlantReport]:
+    """Run the plant for `steps` steps; `gate` is held while it integrates (see
+    agents.process.run_agent)."""
+    gate = gate or nullcontext()
     plant = PlantCore(scn)
     fleet, N = scn.run.fleet, scn.vehicles
     X = plant.initial_states()
@@ -126,7 +135,8 @@ def run_plant(
         late = [i for i in range(N) if i not in got]
         for i, msg in got.items():
             plans[i] = msg_to_plan(msg)
-        X, samples = plant.advance(X, t, plans)
+        with gate:
+            X, samples = plant.advance(X, t, plans)
         t_done = time.perf_counter()
         records = [StepRecord(0.0, i in late or plans[i].fallback, 0) for i in range(N)]
         runlog.add(samples, records, list(plans))
