@@ -87,6 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="solve the centralised problem (15) instead of distributed ADMM",
     )
+    p.add_argument("--save", type=Path, metavar="FILE.rrd", help="also write a Rerun recording")
 
     p = sub.add_parser(
         "agent",
@@ -123,6 +124,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="ENDPOINT",
         help="endpoint to listen on (default tcp/0.0.0.0:7447); repeatable",
     )
+    p.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="another site's router to link to, e.g. tcp/10.1.0.1:7447; repeatable",
+    )
 
     p = sub.add_parser(
         "launch",
@@ -133,6 +140,66 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_args(p)
     _mode_args(p)
     p.add_argument("--out", type=Path, help="folder for the run's files (default runs/NAME)")
+    p.add_argument(
+        "--web",
+        action="store_true",
+        help="also start a logger that serves the Rerun web viewer; it prints the URL",
+    )
+    p.add_argument(
+        "--save", type=Path, metavar="FILE.rrd", help="also start a logger that writes a recording"
+    )
+
+    p = sub.add_parser(
+        "logger",
+        help="watch a fleet over Zenoh and log its run to Rerun",
+        description="Subscribe to a fleet's states, plans and metrics and log every step to "
+        "Rerun: live in a web or native viewer, to a viewer already running, or to a file. "
+        "The fleet does not wait for it. It ends when the plant has gone, or on Ctrl-C. "
+        "It takes the other processes' scenario and mode arguments; --duration sets the "
+        "stretch of path drawn.",
+    )
+    _scenario_args(p)
+    _mode_args(p)
+    p.add_argument("--web", action="store_true", help="serve the web viewer and print its URL")
+    p.add_argument("--web-port", type=int, default=9090, help="web viewer port (default 9090)")
+    p.add_argument(
+        "--grpc-port", type=int, default=9877, help="the web viewer's data port (default 9877)"
+    )
+    p.add_argument("--spawn", action="store_true", help="spawn the native viewer (port 9876)")
+    p.add_argument(
+        "--connect",
+        metavar="URL",
+        help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy",
+    )
+    p.add_argument("--save", type=Path, metavar="FILE.rrd", help="write a recording")
+    p.add_argument(
+        "--mode",
+        choices=("peer", "client"),
+        help="Zenoh mode (default: the scenario's network.mode)",
+    )
+    p.add_argument(
+        "--zenoh-connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to (default: every process of the fleet); repeatable",
+    )
+    p.add_argument(
+        "--zenoh-listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to listen on (default an ephemeral loopback port); repeatable",
+    )
+
+    p = sub.add_parser(
+        "compose",
+        help="write the docker compose file of a fleet",
+        description="Write the docker compose file of a scenario's fleet: a Zenoh router, "
+        "the plant, every agent and the logger, each a service of the project's image.",
+    )
+    p.add_argument("scenario", help="a shipped scenario or a TOML file (as the services see it)")
+    p.add_argument("--agents", type=int, help="number of agent services (default: the scenario's)")
+    p.add_argument("--speed", type=float, default=10.0, help="real-time speed factor (default 10)")
+    p.add_argument("--out", type=Path, help="write here instead of to stdout")
 
     p = sub.add_parser(
         "bench", help="benchmarks that print figures", description="Benchmarks that print figures."
@@ -155,6 +222,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _scenario_args(b)
     b.add_argument("--steps", type=int, default=200, help="steps (default 200)")
+    b.add_argument("--json", action="store_true", help="print one JSON object")
+    b = bsub.add_parser(
+        "logger",
+        help="run time of a lockstep launch with and without a logger",
+        description="Launch the same lockstep run over Zenoh without and with a logger "
+        "writing a recording, alternately, and compare the plants' run times.",
+    )
+    _scenario_args(b)
+    b.add_argument("--steps", type=int, default=200, help="steps (default 200)")
+    b.add_argument("--repeat", type=int, default=3, help="runs of each kind (default 3)")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     return parser
 
@@ -279,11 +356,12 @@ def cmd_router(args: argparse.Namespace) -> int:
 
     listen = args.listen or ["tcp/0.0.0.0:7447"]
     try:
-        session = open_session(ZenohConfig("router", listen=listen))
+        session = open_session(ZenohConfig("router", listen=listen, connect=args.connect or []))
     except Exception as e:  # zenoh raises its own ZError for unusable endpoints
         print(f"flotilla: error: router on {listen}: {e}", file=sys.stderr)
         return 2
-    print(f"flotilla router: listening on {', '.join(listen)}", flush=True)
+    links = f", linked to {', '.join(args.connect)}" if args.connect else ""
+    print(f"flotilla router: listening on {', '.join(listen)}{links}", flush=True)
     done = threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda *_: done.set())
@@ -307,7 +385,105 @@ def cmd_launch(args: argparse.Namespace) -> int:
     scn = load(args.scenario, args.overrides)
     steps = _steps(scn, args.duration)
     out = args.out or default_out(scn)
-    return launch(scn, _cli_args(args, steps * scn.horizon.dt), {"plant": ["--out", str(out)]})
+    logger = [*(["--web"] if args.web else []), *(["--save", str(args.save)] if args.save else [])]
+    return launch(
+        scn,
+        _cli_args(args, steps * scn.horizon.dt),
+        {"plant": ["--out", str(out)]},
+        logger=logger or None,
+    )
+
+
+def cmd_logger(args: argparse.Namespace) -> int:
+    import os
+    import signal
+    import threading
+
+    from sim.logger import Sinks, open_bus, open_recording, run_logger
+    from sim.netcfg import zenoh_config
+
+    scn = load(args.scenario, args.overrides)
+    duration = _steps(scn, args.duration) * scn.horizon.dt
+    sinks = Sinks(args.web, args.spawn, args.connect, args.save, args.web_port, args.grpc_port)
+    if not sinks.any():
+        print(
+            "flotilla: error: logger: say where to log: --web, --spawn, --connect URL "
+            "or --save FILE.rrd",
+            file=sys.stderr,
+        )
+        return 2
+    _logging()
+    # Last in line for the CPU: on a machine it shares with the fleet, the logger gets
+    # only what the fleet leaves idle (`bench logger`: lockstep runs 23 % longer
+    # without this, 2 % with it). It may fall behind, never the fleet.
+    os.nice(19)
+    stop = threading.Event()
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda *_: stop.set())
+    rec, url = open_recording(scn, sinks)
+    if url:
+        print(f"flotilla logger: web viewer at {url}", flush=True)
+    try:
+        cfg = zenoh_config(scn, None, args.mode, args.zenoh_listen, args.zenoh_connect)
+    except ValueError as e:
+        raise ScenarioError(f"network: {e}") from None
+    bus = open_bus(cfg)
+    try:
+        return run_logger(scn, bus, rec, duration, stop)
+    finally:
+        bus.close()
+
+
+def cmd_bench_logger(args: argparse.Namespace) -> int:
+    import os
+    import tempfile
+
+    from sim.launch import launch
+
+    scn = load(args.scenario, args.overrides)
+    if args.steps < 2 or args.repeat < 1:
+        raise ScenarioError("--steps: at least 2, --repeat: at least 1")
+    args.realtime, args.speed = False, 1.0
+    run_s: dict[str, list[float]] = {"without": [], "with": []}
+    with tempfile.TemporaryDirectory() as tmp, open(os.devnull, "w") as quiet:
+        report = Path(tmp) / "report.json"
+        for _ in range(args.repeat):
+            # Alternately, so that a drift of the machine's load hits both alike.
+            for kind, logger in (("without", None), ("with", ["--save", f"{tmp}/run.rrd"])):
+                status = launch(
+                    scn,
+                    _cli_args(args, args.steps * scn.horizon.dt),
+                    {"plant": ["--report", str(report)]},
+                    out=quiet,
+                    logger=logger,
+                )
+                if status:
+                    print(f"flotilla: error: a benchmark run failed ({status})", file=sys.stderr)
+                    return status
+                run_s[kind].append(float(np.sum(json.loads(report.read_text())["step_ms"])) / 1e3)
+    without, with_ = float(np.median(run_s["without"])), float(np.median(run_s["with"]))
+    result = {
+        "scenario": scn.run.name,
+        "steps": args.steps,
+        "repeat": args.repeat,
+        "run_s_without_logger": run_s["without"],
+        "run_s_with_logger": run_s["with"],
+        "median_s_without_logger": without,
+        "median_s_with_logger": with_,
+        "ratio": with_ / without,
+    }
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(
+            f"{result['scenario']}: lockstep over Zenoh, {args.steps} steps, "
+            f"{args.repeat} runs each"
+        )
+        print(
+            f"  run time without logger {without:.3f} s, with logger (--save) {with_:.3f} s, "
+            f"ratio {result['ratio']:.3f}"
+        )
+    return 0
 
 
 def cmd_bench_rounds(args: argparse.Namespace) -> int:
@@ -383,6 +559,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     scn = load(args.scenario, args.overrides)
     steps = _steps(scn, args.duration)
+    if args.centralized and args.save:
+        raise ScenarioError("--save: records the distributed run's messages, not --centralized")
     if args.centralized:
         from sim.output import write_run
         from sim.runner import simulate_centralized
@@ -391,10 +569,34 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     else:
         from sim.inprocess import run_shells
 
-        summary = run_shells(scn, steps, args.out).summary
+        observers = []
+        if args.save:
+            from sim.logger import FleetLogger, Sinks, open_recording
+
+            rec, _ = open_recording(scn, Sinks(save=args.save))
+            observers.append(FleetLogger(scn, rec, steps * scn.horizon.dt).attach)
+        summary = run_shells(scn, steps, args.out, observers).summary
     print(table(summary))
     if args.out:
         print(f"wrote {args.out}/summary.json, timeseries.npz, plane.png, errors.png")
+    if args.save:
+        print(f"wrote {args.save}")
+    return 0
+
+
+def cmd_compose(args: argparse.Namespace) -> int:
+    from sim.compose import render
+
+    base = load(args.scenario)
+    agents = base.vehicles if args.agents is None else args.agents
+    load(args.scenario, [f"formation.vehicles={agents}"])  # the services must be able to run it
+    if args.speed <= 0:
+        raise ScenarioError(f"--speed: must be positive, got {args.speed}")
+    text = render(base, args.scenario, agents, speed=args.speed)
+    if args.out:
+        args.out.write_text(text)
+    else:
+        sys.stdout.write(text)
     return 0
 
 
@@ -446,7 +648,9 @@ def main(argv: list[str] | None = None) -> int:
         "plant": cmd_plant,
         "router": cmd_router,
         "launch": cmd_launch,
-        "bench": {"solve": cmd_bench_solve, "rounds": cmd_bench_rounds},
+        "compose": cmd_compose,
+        "logger": cmd_logger,
+        "bench": {"solve": cmd_bench_solve, "rounds": cmd_bench_rounds, "logger": cmd_bench_logger},
     }
     handler = handlers[args.command]
     if isinstance(handler, dict):
