@@ -159,6 +159,8 @@ def load(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()) -> Scen
         data = tomllib.loads(path.read_text())
     except OSError as e:
         raise ScenarioError(f"scenario {path}: cannot read: {e}") from e
+    except UnicodeDecodeError as e:
+        raise ScenarioError(f"scenario {path}: not UTF-8 text: {e}") from None
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"scenario {path}: not valid TOML: {e}") from e
     for item in overrides:
@@ -218,6 +220,8 @@ def _typed(tp, value, where: str):
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ScenarioError(f"{where}: expected a number, got {value!r}")
+        if not np.isfinite(value):  # TOML has nan and inf; no field means them
+            raise ScenarioError(f"{where}: expected a finite number, got {value!r}")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):

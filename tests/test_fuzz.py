@@ -1,0 +1,205 @@
+"""Hostile input, property-based: no input crashes a decoder, and none gets through
+unless it is valid.
+
+The budget is the hypothesis profile's: `ci` by default; the long run is
+`HYPOTHESIS_PROFILE=long pytest -q tests/test_fuzz.py` (docs/design.md has its figures).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+
+import msgpack
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from net import keys
+from net.codec import Decoder, Rejected, encode
+from net.messages import AdmmMsg, CmdMsg, MetricsMsg, StateMsg
+from sim.cli import build_parser
+from sim.scenario import SCENARIO_DIR, ScenarioError, load
+
+N, N_Q, N_X = 13, 2, 6
+DECODER = Decoder(N_Q, N, N_X)
+FLEET = "fz"
+KEYS = [
+    keys.state(FLEET, 1),
+    keys.admm(FLEET, 1, 2),
+    keys.cmd(FLEET, 3),
+    keys.plan(FLEET, 3),
+    keys.metrics(FLEET, 0),
+    f"flotilla/{FLEET}/admm/x/2",
+    f"flotilla/{FLEET}/bogus/1",
+]
+
+floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
+wire_values = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**63), 2**64 - 1)
+    | floats
+    | st.text(max_size=20)
+    | st.binary(max_size=300),
+    lambda inner: (
+        st.lists(inner, max_size=5) | st.dictionaries(st.text(max_size=3), inner, max_size=6)
+    ),
+    max_leaves=20,
+)
+
+
+def _valid_messages():
+    arr = lambda n: st.lists(floats, min_size=n, max_size=n).map(np.array)  # noqa: E731
+    step = st.integers(0, 2**40)
+    return st.one_of(
+        st.builds(StateMsg, step, floats, st.just(1), arr(N_X)),
+        st.builds(AdmmMsg, step, st.integers(0, 50), st.just(1), st.just(2), arr(N)),
+        st.builds(
+            CmdMsg,
+            step,
+            floats,
+            st.just(3),
+            st.just(3),
+            floats,
+            arr(N_Q * N).map(lambda a: a.reshape(N_Q, N)),
+            arr(N),
+            arr(3),
+            st.booleans(),
+        ),
+        st.builds(
+            MetricsMsg,
+            step,
+            st.just(0),
+            floats,
+            floats,
+            floats,
+            st.integers(0, 10**6),
+            st.integers(0, 100),
+            st.integers(0, 100),
+        ),
+    )
+
+
+def _check(key: str, payload: bytes, current: int) -> None:
+    try:
+        msg = DECODER.decode(key, payload, current)
+    except Rejected as e:
+        assert e.reason
+        return
+    # Whatever passes is well-formed: finite arrays of the expected shapes, a fresh step.
+    assert msg.step >= current
+    for name in ("x", "w", "y", "s", "frame"):
+        a = getattr(msg, name, None)
+        if a is not None:
+            assert a.dtype == np.float64 and np.isfinite(a).all()
+    for name in ("t", "t0", "horizon", "solve_ms", "compute_ms", "barrier_ms"):
+        v = getattr(msg, name, None)
+        if v is not None:
+            assert math.isfinite(v)
+
+
+@settings(suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(KEYS), st.binary(max_size=600), st.integers(0, 10))
+def test_random_bytes_never_crash_the_decoder(key: str, payload: bytes, current: int) -> None:
+    _check(key, payload, current)
+
+
+@settings(suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(KEYS), wire_values, st.integers(0, 10))
+def test_random_msgpack_never_crashes_the_decoder(key: str, obj, current: int) -> None:
+    _check(key, msgpack.packb(obj, use_bin_type=True), current)
+
+
+@settings(suppress_health_check=[HealthCheck.too_slow])
+@given(_valid_messages(), st.sampled_from(KEYS), st.data())
+def test_mutated_valid_packets_never_crash_the_decoder(msg, key: str, data) -> None:
+    obj = msgpack.unpackb(encode(msg), raw=False)
+    for _ in range(data.draw(st.integers(0, 3))):
+        field = data.draw(st.sampled_from(sorted(obj)))
+        if data.draw(st.booleans()):
+            obj[field] = data.draw(wire_values)
+        else:
+            del obj[field]
+    _check(key, msgpack.packb(obj, use_bin_type=True), data.draw(st.integers(0, 2**41)))
+
+
+SCENARIO = (SCENARIO_DIR / "marine.toml").read_text()
+TABLES = tomllib.loads(SCENARIO)
+DOTTED = [f"{t}.{k}" for t, v in TABLES.items() if isinstance(v, dict) for k in v]
+toml_values = st.one_of(
+    st.integers(-(10**6), 10**6).map(str),
+    st.floats(allow_nan=False, width=32).map(repr),
+    st.text(alphabet="abc[]{}=,.\"' 0123456789-", max_size=20),
+    st.just("nan"),
+    st.just("inf"),
+    st.just("[]"),
+    st.just("[[1.0, 2.0]]"),
+    st.just("true"),
+)
+
+
+@settings(suppress_health_check=[HealthCheck.too_slow], deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(DOTTED), toml_values), min_size=1, max_size=3))
+def test_random_overrides_fail_cleanly_or_load(overrides) -> None:
+    try:
+        load("marine", [f"{k}={v}" for k, v in overrides])
+    except ScenarioError as e:
+        assert str(e)
+
+
+@settings(suppress_health_check=[HealthCheck.too_slow], deadline=None)
+@given(st.binary(max_size=400), st.integers(0, len(SCENARIO)))
+def test_corrupted_scenario_files_fail_cleanly(tmp_path_factory, junk: bytes, at: int) -> None:
+    path = tmp_path_factory.mktemp("s") / "s.toml"
+    path.write_bytes(SCENARIO.encode()[:at] + junk + SCENARIO.encode()[at:])
+    try:
+        load(str(path))
+    except ScenarioError as e:
+        assert str(e)
+
+
+PARSER = build_parser()
+
+
+@given(
+    st.lists(
+        st.sampled_from(
+            [
+                "simulate",
+                "launch",
+                "agent",
+                "plant",
+                "bench",
+                "solve",
+                "rounds",
+                "marine",
+                "--id",
+                "-1",
+                "x",
+                "--speed",
+                "0",
+                "nan",
+                "--duration",
+                "--set",
+                "a=b",
+                "--out",
+                "--realtime",
+                "--lockstep",
+                "--json",
+                "--steps",
+                "1e9",
+                "compose",
+                "--agents",
+                "router",
+                "--listen",
+            ]
+        ),
+        max_size=8,
+    )
+)
+def test_command_lines_parse_or_exit_with_usage(argv: list[str]) -> None:
+    try:
+        PARSER.parse_args(argv)
+    except SystemExit as e:
+        assert e.code == 2
