@@ -13,7 +13,7 @@ from agents.config import ControllerConfig
 from agents.core import Plan
 from agents.flat import Frame, rotation
 from agents.paths import LocalFit, Path
-from agents.problem import CentralProblem, sqrt_psd
+from agents.problem import CentralProblem, packed, sqrt_psd
 
 
 @dataclass(frozen=True)
@@ -37,7 +37,7 @@ class CentralCore:
         self.fit = LocalFit(h.s_T, h.m, h.fit_nodes, h.fit_weight_length)
         self.shift = basis.shift_map(cfg.horizon.dt)
         self.s_at_dt = basis.matrix(np.array([cfg.horizon.dt]))[0]
-        self.Q_p = np.asarray(cfg.cost.Q_p, float)
+        self.Q_half = sqrt_psd(np.asarray(cfg.cost.Q_p, float))
 
     def start(self, X: np.ndarray, s_init: float = 0.0) -> CentralMemory:
         S = s_init + self.cfg.cost.U_d * self.flat.basis.greville
@@ -66,7 +66,7 @@ class CentralCore:
             C[0] -= fr.origin
             Rf = rotation(fr.theta)
             Cs.append((C @ Rf).ravel(order="F"))
-            Qs.append(sqrt_psd(Rf.T @ self.Q_p @ Rf))
+            Qs.append(packed(Rf.T @ self.Q_half @ Rf))
             idx, vals = self.flat.fixed(x)
             idx_all.append(idx + i * n_y)
             val_all.append(vals)

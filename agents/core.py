@@ -19,7 +19,7 @@ from agents.admm import packet, relax
 from agents.config import ControllerConfig
 from agents.flat import Frame, rotation
 from agents.paths import LocalFit, Path
-from agents.problem import LocalProblem, sqrt_psd
+from agents.problem import LocalProblem, packed, sqrt_psd
 
 
 @dataclass(frozen=True)
@@ -83,7 +83,7 @@ class AgentCore:
         self.fit = LocalFit(h.s_T, h.m, h.fit_nodes, h.fit_weight_length)
         self.shift = basis.shift_map(h.dt)
         self.s_at_dt = basis.matrix(np.array([h.dt]))[0]
-        self.Q_p = np.asarray(cfg.cost.Q_p, float)
+        self.Q_half = sqrt_psd(np.asarray(cfg.cost.Q_p, float))
         L = self.problem.layout
         self._lbx = np.full(L.n_x, -np.inf)
         self._ubx = np.full(L.n_x, np.inf)
@@ -122,7 +122,8 @@ class AgentCore:
         d = len(self.neighbours)
         # −zᵀs + (ρ/2) d ‖s‖² with s = σ + s0: the linear term in σ is −(z − ρ d s0)ᵀσ.
         zsum = sum(z.values(), np.zeros(L.n)) - self.cfg.admm.rho * d * s0
-        p = L.pack(C @ Rf, sqrt_psd(Rf.T @ self.Q_p @ Rf), zsum, d)
+        # √(Rᵀ Q R) = Rᵀ √Q R: the square root is taken once, at start-up.
+        p = L.pack(C @ Rf, packed(Rf.T @ self.Q_half @ Rf), zsum, d)
 
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
         idx, vals = self.flat.fixed(x)

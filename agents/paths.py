@@ -117,6 +117,19 @@ class SinePath:
         losing digits to a large argument.
         """
         s = np.asarray(s, dtype=float)
+        # The local fit asks for position and rotation at the same nodes in a row.
+        cached = self._last_sigma.get("s")
+        if cached is not None and cached.shape == s.shape and np.array_equal(cached, s):
+            return self._last_sigma["n"], self._last_sigma["x"]
+        n, x = self._newton(s)
+        self._last_sigma.update(s=s.copy(), n=n, x=x)
+        return n, x
+
+    @cached_property
+    def _last_sigma(self) -> dict[str, np.ndarray]:
+        return {}
+
+    def _newton(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         n = np.round(s / self.period_length)
         r = s - n * self.period_length
         x = r * (self.wavelength / self.period_length)

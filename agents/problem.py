@@ -87,9 +87,13 @@ def horner(coef: ca.SX, x: ca.SX) -> ca.SX:
 
 
 def sqrt_psd(Q: np.ndarray) -> np.ndarray:
-    """Symmetric square root of a positive semidefinite 2 × 2 matrix, packed [a, b, c]."""
+    """Symmetric square root of a positive semidefinite 2 × 2 matrix."""
     w, V = np.linalg.eigh(Q)
-    R = V @ np.diag(np.sqrt(np.maximum(w, 0.0))) @ V.T
+    return V @ np.diag(np.sqrt(np.maximum(w, 0.0))) @ V.T
+
+
+def packed(R: np.ndarray) -> np.ndarray:
+    """A symmetric 2 × 2 matrix as the parameters [a, b, c] of `TrackingResidual`."""
     return np.array([R[0, 0], R[0, 1], R[1, 1]])
 
 
