@@ -22,6 +22,12 @@ class ZenohConfig:
     listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:0"])
     connect: list[str] = field(default_factory=list)
     multicast: bool = False
+    # Secure mode (net.security): a client's credentials, or a router's dictionary of
+    # them and its access control.
+    user: str | None = None
+    password: str | None = None
+    users_file: str | None = None
+    access_control: dict | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in _MODES:
@@ -43,12 +49,19 @@ class ZenohConfig:
             # Opening waits this long for scouting answers (0.5 s in router mode); with
             # explicit endpoints only there is nothing to wait for.
             scouting["delay"] = 0
-        return {
+        out: dict = {
             "mode": self.mode,
             "listen": {"endpoints": list(self.listen)},
             "connect": {"endpoints": list(self.connect)},
             "scouting": scouting,
         }
+        if self.user is not None:
+            out["transport"] = {"auth": {"usrpwd": {"user": self.user, "password": self.password}}}
+        if self.users_file is not None:
+            out["transport"] = {"auth": {"usrpwd": {"dictionary_file": self.users_file}}}
+        if self.access_control is not None:
+            out["access_control"] = self.access_control
+        return out
 
 
 def open_session(cfg: ZenohConfig) -> zenoh.Session:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from net.security import agent_user, fleet_acl, read_credentials
 from net.session import ZenohConfig
 from sim.scenario import Scenario
 
@@ -24,11 +25,22 @@ def zenoh_config(
     net = scn.network
     mode = mode or net.mode
     if mode == "client":
-        return ZenohConfig(
-            "client", listen=list(listen or []), connect=list(connect or net.connect)
-        )
+        cfg = ZenohConfig("client", listen=list(listen or []), connect=list(connect or net.connect))
+        if scn.security.enabled:
+            user = "plant" if own == 0 else "observer" if own is None else agent_user(own - 1)
+            cfg.user, cfg.password = user, read_credentials(scn.security.credentials)[user]
+        return cfg
     eps = endpoints(scn)
     mine = [eps[own]] if own is not None else [f"tcp/{net.host}:0"]
     listen = list(listen or mine)
     connect = list(connect or [e for e in eps if e not in listen] + net.connect)
     return ZenohConfig("peer", listen=listen, connect=connect)
+
+
+def router_config(scn: Scenario | None, listen: list[str], connect: list[str]) -> ZenohConfig:
+    """A router; for a scenario in secure mode, with its credentials and access control."""
+    cfg = ZenohConfig("router", listen=listen, connect=connect)
+    if scn is not None and scn.security.enabled:
+        cfg.users_file = scn.security.credentials
+        cfg.access_control = fleet_acl(scn.run.fleet, scn.vehicles)
+    return cfg

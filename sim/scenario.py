@@ -30,6 +30,7 @@ from agents.config import (
 )
 from agents.formation import edges, offsets
 from agents.paths import make_path
+from net.security import read_credentials, users
 
 SCENARIO_DIR = FilePath(__file__).parent / "scenarios"
 
@@ -99,6 +100,15 @@ class NetworkConfig:
 
 
 @dataclass(frozen=True)
+class SecurityConfig:
+    """Secure mode (net.security): user/password authentication at the router and access
+    control per role. Needs client mode: the router is where the rules are enforced."""
+
+    enabled: bool = False
+    credentials: str = ""  # file of `user:password` lines (`flotilla credentials` writes one)
+
+
+@dataclass(frozen=True)
 class Scenario:
     run: RunConfig = field(default_factory=RunConfig)
     horizon: HorizonConfig = field(default_factory=HorizonConfig)
@@ -114,6 +124,7 @@ class Scenario:
     plant: PlantConfig = field(default_factory=PlantConfig)
     initial: InitialConfig = field(default_factory=InitialConfig)
     network: NetworkConfig = field(default_factory=NetworkConfig)
+    security: SecurityConfig = field(default_factory=SecurityConfig)
 
     @property
     def controller(self) -> ControllerConfig:
@@ -323,6 +334,18 @@ def check(s: Scenario) -> None:
     need(net.lockstep_timeout > 0, "network.lockstep_timeout", "must be positive")
     need(0 < net.realtime_fraction < 1, "network.realtime_fraction", "must lie in (0, 1)")
     need(net.startup_timeout > 0, "network.startup_timeout", "must be positive")
+    if s.security.enabled:
+        need(
+            net.mode == "client",
+            "security.enabled",
+            "secure mode needs network.mode = client (the router enforces it)",
+        )
+        try:
+            creds = read_credentials(s.security.credentials)
+        except (OSError, ValueError) as e:
+            raise ScenarioError(f"security.credentials: {e}") from None
+        missing = [u for u in users(s.vehicles) if u not in creds]
+        need(not missing, "security.credentials", f"no password for {', '.join(missing)}")
     n = s.vehicles
     ini = s.initial
     need(

@@ -1,0 +1,118 @@
+"""Secure mode: who may connect (Zenoh user/password) and what each may do (the router's
+access control), for one fleet.
+
+Each process authenticates with its role's name: `plant`, `agent-<i>`, or `observer`
+(logger, launcher, tools that only watch). The router lets each one publish only its
+own keys and subscribe only to what it reads; everything else is denied, so a process
+that publishes on another agent's key is dropped at the router. The credentials file
+is Zenoh's own dictionary format, one `user:password` per line: the router reads all of
+it, every other process only its own line.
+"""
+
+from __future__ import annotations
+
+import secrets
+from pathlib import Path
+
+PUBLISH = ("put", "liveliness_token")
+READ = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query")
+EVERYTHING = (
+    "put",
+    "delete",
+    "declare_subscriber",
+    "declare_queryable",
+    "query",
+    "reply",
+    "liveliness_token",
+    "declare_liveliness_subscriber",
+    "liveliness_query",
+)
+
+
+def agent_user(i: int) -> str:
+    return f"agent-{i}"
+
+
+def users(agents: int) -> list[str]:
+    return ["plant", *(agent_user(i) for i in range(agents)), "observer"]
+
+
+def read_credentials(path: str | Path) -> dict[str, str]:
+    """user → password; a malformed line raises ValueError naming it."""
+    out: dict[str, str] = {}
+    for n, line in enumerate(Path(path).read_text().splitlines(), 1):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        user, sep, password = line.partition(":")
+        if not sep or not user.strip() or not password:
+            raise ValueError(f"{path}:{n}: expected user:password")
+        out[user.strip()] = password
+    return out
+
+
+def new_credentials(agents: int) -> str:
+    """A credentials file with a fresh random password for every role of a fleet."""
+    return "".join(f"{u}:{secrets.token_urlsafe(18)}\n" for u in users(agents))
+
+
+def _rule(rid: str, messages: tuple[str, ...], keys: list[str], flow: str = "ingress") -> dict:
+    return {
+        "id": rid,
+        "messages": list(messages),
+        "flows": [flow],
+        "permission": "allow",
+        "key_exprs": keys,
+    }
+
+
+def fleet_acl(fleet: str, agents: int) -> dict:
+    """The router's `access_control` section for a fleet of `agents` agents."""
+    p = f"flotilla/{fleet}"
+    rules = [
+        _rule("plant-publish", PUBLISH, [f"{p}/state/*", f"{p}/alive/plant/0"]),
+        _rule("plant-read", READ, [f"{p}/cmd/*", f"{p}/metrics/*", f"{p}/alive/**"]),
+        _rule("observer-publish", PUBLISH, [f"{p}/alive/logger/*"]),
+        _rule("observer-read", READ, [f"{p}/**"]),
+        # Routing to subscribers is the router's egress: whatever a sender was allowed
+        # to publish may reach whoever was allowed to subscribe.
+        _rule("deliver", EVERYTHING, [f"{p}/**"], flow="egress"),
+    ]
+    subjects = [
+        {"id": "plant", "usernames": ["plant"]},
+        {"id": "observer", "usernames": ["observer"]},
+        {"id": "everyone", "usernames": users(agents)},
+    ]
+    policies = [
+        {"id": "plant", "rules": ["plant-publish", "plant-read"], "subjects": ["plant"]},
+        {
+            "id": "observer",
+            "rules": ["observer-publish", "observer-read"],
+            "subjects": ["observer"],
+        },
+        {"id": "deliver", "rules": ["deliver"], "subjects": ["everyone"]},
+    ]
+    for i in range(agents):
+        u = agent_user(i)
+        rules += [
+            _rule(
+                f"{u}-publish",
+                PUBLISH,
+                [
+                    f"{p}/admm/{i}/*",
+                    f"{p}/cmd/{i}",
+                    f"{p}/plan/{i}",
+                    f"{p}/metrics/{i}",
+                    f"{p}/alive/agent/{i}",
+                ],
+            ),
+            _rule(f"{u}-read", READ, [f"{p}/state/{i}", f"{p}/admm/*/{i}", f"{p}/alive/**"]),
+        ]
+        subjects.append({"id": u, "usernames": [u]})
+        policies.append({"id": u, "rules": [f"{u}-publish", f"{u}-read"], "subjects": [u]})
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }

@@ -1,0 +1,103 @@
+"""Secure mode: only the fleet's processes connect, each publishes only its own keys."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from net.security import new_credentials, read_credentials
+from net.session import ZenohConfig, open_session
+from sim.inprocess import run_shells
+from sim.netcfg import router_config
+from sim.scenario import load
+from tests.test_runtime import free_port_base
+
+CLI = [sys.executable, "-m", "sim.cli"]
+
+
+@pytest.fixture()
+def secure(tmp_path: Path):
+    creds = tmp_path / "users.txt"
+    creds.write_text(new_credentials(6))
+    port = free_port_base(1)
+    overrides = ["security.enabled=true", f"security.credentials={creds}", "network.mode=client",
+                 f'network.connect=["tcp/127.0.0.1:{port}"]']
+    scn = load("marine", overrides)
+    router = open_session(router_config(scn, [f"tcp/127.0.0.1:{port}"], []))
+    yield scn, overrides, port, read_credentials(creds)
+    router.close()
+
+
+def _client(port: int, user: str | None = None, password: str | None = None) -> zenoh.Session:
+    cfg = ZenohConfig("client", listen=[], connect=[f"tcp/127.0.0.1:{port}"], user=user,
+                      password=password)
+    return open_session(cfg)
+
+
+def test_a_session_without_credentials_cannot_connect(secure) -> None:
+    _, _, port, creds = secure
+    with pytest.raises(zenoh.ZError):
+        _client(port)
+    with pytest.raises(zenoh.ZError):
+        _client(port, "agent-0", creds["agent-0"] + "x")
+    _client(port, "agent-0", creds["agent-0"]).close()
+
+
+def test_the_router_drops_what_a_process_may_not_publish(secure) -> None:
+    _, _, port, creds = secure
+    plant = _client(port, "plant", creds["plant"])
+    agent1 = _client(port, "agent-1", creds["agent-1"])
+    got: list[str] = []
+    lock = threading.Lock()
+
+    def on(sample: zenoh.Sample) -> None:
+        with lock:
+            got.append(str(sample.key_expr))
+
+    sub = plant.declare_subscriber("flotilla/marine/cmd/*", on)
+    spy = agent1.declare_subscriber("flotilla/marine/state/0", on)  # agent 0's state
+    time.sleep(0.5)
+    agent1.put("flotilla/marine/cmd/0", b"spoofed")  # another agent's key
+    agent1.put("flotilla/marine/state/1", b"spoofed")  # the plant's key
+    agent1.put("flotilla/marine/cmd/1", b"own")
+    plant.put("flotilla/marine/state/0", b"for agent 0 only")
+    time.sleep(0.5)
+    assert got == ["flotilla/marine/cmd/1"]
+    sub.undeclare()
+    spy.undeclare()
+    plant.close()
+    agent1.close()
+
+
+def test_a_secure_run_is_the_normal_run(secure, tmp_path: Path) -> None:
+    scn, overrides, _, _ = secure
+    args = ["marine", "--duration", "30", "--lockstep", "--out", str(tmp_path / "run")]
+    for o in overrides:
+        args += ["--set", o]
+    res = subprocess.run([*CLI, "launch", *args], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout[-3000:]
+    run_shells(load("marine"), 30, tmp_path / "ref")
+    q = np.load(tmp_path / "run" / "timeseries.npz")["q"]
+    q_ref = np.load(tmp_path / "ref" / "timeseries.npz")["q"]
+    assert np.abs(q - q_ref).max() <= 1e-9
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["fleet"]["fallbacks"] == 0
+
+
+def test_secure_mode_needs_a_router_and_every_password(tmp_path: Path) -> None:
+    creds = tmp_path / "users.txt"
+    creds.write_text("plant:x\nagent-0:y\n")
+    from sim.scenario import ScenarioError
+
+    with pytest.raises(ScenarioError, match="network.mode = client"):
+        load("marine", ["security.enabled=true", f"security.credentials={creds}"])
+    with pytest.raises(ScenarioError, match="no password for agent-1"):
+        load("marine", ["security.enabled=true", f"security.credentials={creds}",
+                        "network.mode=client", 'network.connect=["tcp/127.0.0.1:7447"]'])
