@@ -8,8 +8,10 @@ The shell does not know whether its bus is in memory or Zenoh.
 from __future__ import annotations
 
 import logging
+import random
 import threading
 import time
+from collections.abc import Callable
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 
@@ -23,8 +25,9 @@ from agents.paths import make_path
 from net import keys
 from net.barrier import NeighbourBarrier
 from net.bus import Bus
-from net.codec import Decoder, encode, receive
+from net.codec import Decoder, Rejected, encode, receive
 from net.drops import DropCounter
+from net.link import LinkConfig, LinkEmulator, link_seed, lockstep_fate
 from net.membership import Membership
 from net.messages import AdmmMsg, CmdMsg, MetricsMsg, StateMsg
 
@@ -58,6 +61,16 @@ class AgentTiming:
     realtime: bool
     barrier_timeout: float  # s of wall clock per ADMM round
     startup_timeout: float  # s to wait for the plant and the neighbours
+    time_scale: float = 1.0  # wall seconds per simulated second (real time)
+
+
+@dataclass(frozen=True)
+class LinkEmulation:
+    """Emulated conditions of the links into this agent (net.link), seeded."""
+
+    links: Callable[[int, int], LinkConfig]
+    seed: int
+    round_budget: float  # simulated s a lockstep packet may take to count
 
 
 class Inbox:
@@ -108,6 +121,7 @@ def run_agent(
     n_x: int,
     timing: AgentTiming,
     gate: AbstractContextManager | None = None,
+    emulation: LinkEmulation | None = None,
 ) -> int:
     """Run the agent until the plant's last step; returns the exit status. `gate` is
     held while the core computes: agents sharing one process (and one interpreter lock)
@@ -125,9 +139,20 @@ def run_agent(
         if msg := receive(decoder, drops, key, payload, current["step"]):
             inbox.put(msg)
 
+    arrives = _lockstep_fate(agent, emulation) if emulation and not timing.realtime else None
+
     def on_admm(key: str, payload: bytes) -> None:
         if msg := receive(decoder, drops, key, payload, current["step"]):
+            if arrives is not None and not arrives(msg.sender, payload):
+                # Lost on the emulated link: the round need not wait for it.
+                drops.count("emulated-loss", f"{key}: lost or later than the round")
+                barrier.offer(msg.sender, msg.step, msg.round, None)
+                return
             barrier.offer(msg.sender, msg.step, msg.round, msg.w)
+
+    if emulation is not None and timing.realtime:
+        emulator = LinkEmulator(emulation.links, emulation.seed, timing.time_scale, on_admm, drops)
+        on_admm = _behind(emulator, agent, drops)
 
     def on_alive(key: str, alive: bool) -> None:
         if key == keys.alive(fleet, "plant", 0) and not alive:
@@ -184,7 +209,7 @@ def run_agent(
                 bus.publish(admm_keys[j], packet)
                 sent += len(packet)
             t0 = time.perf_counter()
-            got = barrier.wait(k, r)
+            got = {j: w for j, w in barrier.wait(k, r).items() if w is not None}
             with gate:
                 t1 = time.perf_counter()
                 mem = core.absorb(out.memory, got)
@@ -213,3 +238,32 @@ def run_agent(
     if drops.total():
         log.info("agent %d: dropped %s", agent, drops.snapshot())
     return status
+
+
+def _behind(emulator: LinkEmulator, agent: int, drops: DropCounter) -> Callable[[str, bytes], None]:
+    """Real time: packets wait on the wall clock behind their emulated link."""
+
+    def offer(key: str, payload: bytes) -> None:
+        try:
+            sender = keys.parse(key).ids[0]
+        except Rejected as e:
+            drops.count(e.reason, f"{key}: {e.detail}")
+            return
+        emulator.offer(sender, agent, key, payload)
+
+    return offer
+
+
+def _lockstep_fate(agent: int, emulation: LinkEmulation) -> Callable[[int, bytes], bool]:
+    """Lockstep: time does not pass, so each packet's fate is drawn, in arrival order
+    per link (one packet a round), as whether it would arrive within the round's budget."""
+    rngs: dict[int, random.Random] = {}
+
+    def arrives(sender: int, payload: bytes) -> bool:
+        if sender not in rngs:
+            rngs[sender] = random.Random(link_seed(emulation.seed, sender, agent))
+        return lockstep_fate(
+            emulation.links(sender, agent), rngs[sender], payload, emulation.round_budget
+        )
+
+    return arrives

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from agents.process import AgentTiming, LinkEmulation
 from net.security import agent_user, fleet_acl, read_credentials
 from net.session import ZenohConfig
 from sim.scenario import Scenario
@@ -44,3 +45,22 @@ def router_config(scn: Scenario | None, listen: list[str], connect: list[str]) -
         cfg.users_file = scn.security.credentials
         cfg.access_control = fleet_acl(scn.run.fleet, scn.vehicles)
     return cfg
+
+
+def agent_timing(scn: Scenario, realtime: bool, speed: float = 1.0) -> AgentTiming:
+    """How an agent waits: a long lockstep timeout, or a fraction of the scaled step."""
+    net, dt = scn.network, scn.horizon.dt
+    return AgentTiming(
+        realtime=realtime,
+        barrier_timeout=net.realtime_fraction * dt / speed if realtime else net.lockstep_timeout,
+        startup_timeout=net.startup_timeout,
+        time_scale=1.0 / speed,
+    )
+
+
+def link_emulation(scn: Scenario) -> LinkEmulation | None:
+    """The scenario's emulated ADMM links, or None when every link is perfect."""
+    if not scn.links.active:
+        return None
+    budget = scn.network.realtime_fraction * scn.horizon.dt
+    return LinkEmulation(scn.links.link, scn.links.seed, budget)

@@ -8,6 +8,7 @@ message that names the field, and applies `--set table.key=value` overrides firs
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import types
 import typing
@@ -30,6 +31,7 @@ from agents.config import (
 )
 from agents.formation import edges, offsets
 from agents.paths import make_path
+from net.link import LinkConfig
 from net.security import read_credentials, users
 
 SCENARIO_DIR = FilePath(__file__).parent / "scenarios"
@@ -100,6 +102,47 @@ class NetworkConfig:
 
 
 @dataclass(frozen=True)
+class LinkOverride:
+    """One directed ADMM link sender → receiver with its own emulated conditions."""
+
+    sender: int = 0
+    receiver: int = 0
+    loss: float = 0.0
+    delay: float = 0.0
+    jitter: float = 0.0
+    rate: float = 0.0
+    queue: int = 64
+
+
+@dataclass(frozen=True)
+class LinksConfig:
+    """Emulated conditions of the ADMM links (net.link), applied where packets arrive:
+    loss probability, delay and jitter in simulated seconds, a rate limit in bytes per
+    simulated second (0: none) with a queue. Seeded: a run is reproducible."""
+
+    seed: int = 0
+    loss: float = 0.0
+    delay: float = 0.0
+    jitter: float = 0.0
+    rate: float = 0.0
+    queue: int = 64
+    overrides: list[LinkOverride] = field(default_factory=list)
+
+    def link(self, sender: int, receiver: int) -> LinkConfig:
+        spec: LinksConfig | LinkOverride = self
+        for o in self.overrides:
+            if (o.sender, o.receiver) == (sender, receiver):
+                spec = o
+        return LinkConfig(spec.loss, spec.delay, spec.jitter, spec.rate or math.inf, spec.queue)
+
+    @property
+    def active(self) -> bool:
+        """Whether any link differs from a perfect one."""
+        pairs = [(-1, -1), *((o.sender, o.receiver) for o in self.overrides)]
+        return any(self.link(a, b) != LinkConfig() for a, b in pairs)
+
+
+@dataclass(frozen=True)
 class SecurityConfig:
     """Secure mode (net.security): user/password authentication at the router and access
     control per role. Needs client mode: the router is where the rules are enforced."""
@@ -125,6 +168,7 @@ class Scenario:
     initial: InitialConfig = field(default_factory=InitialConfig)
     network: NetworkConfig = field(default_factory=NetworkConfig)
     security: SecurityConfig = field(default_factory=SecurityConfig)
+    links: LinksConfig = field(default_factory=LinksConfig)
 
     @property
     def controller(self) -> ControllerConfig:
@@ -334,6 +378,17 @@ def check(s: Scenario) -> None:
     need(net.lockstep_timeout > 0, "network.lockstep_timeout", "must be positive")
     need(0 < net.realtime_fraction < 1, "network.realtime_fraction", "must lie in (0, 1)")
     need(net.startup_timeout > 0, "network.startup_timeout", "must be positive")
+    try:
+        s.links.link(-1, -1)
+        for o in s.links.overrides:
+            LinkConfig(o.loss, o.delay, o.jitter, o.rate or math.inf, o.queue)
+            need(
+                0 <= o.sender < s.vehicles and 0 <= o.receiver < s.vehicles,
+                "links.overrides",
+                f"link {o.sender} -> {o.receiver} names a vehicle that does not exist",
+            )
+    except ValueError as e:
+        raise ScenarioError(f"links: {e}") from None
     if s.security.enabled:
         need(
             net.mode == "client",

@@ -28,8 +28,12 @@ def secure(tmp_path: Path):
     creds = tmp_path / "users.txt"
     creds.write_text(new_credentials(6))
     port = free_port_base(1)
-    overrides = ["security.enabled=true", f"security.credentials={creds}", "network.mode=client",
-                 f'network.connect=["tcp/127.0.0.1:{port}"]']
+    overrides = [
+        "security.enabled=true",
+        f"security.credentials={creds}",
+        "network.mode=client",
+        f'network.connect=["tcp/127.0.0.1:{port}"]',
+    ]
     scn = load("marine", overrides)
     router = open_session(router_config(scn, [f"tcp/127.0.0.1:{port}"], []))
     yield scn, overrides, port, read_credentials(creds)
@@ -37,8 +41,9 @@ def secure(tmp_path: Path):
 
 
 def _client(port: int, user: str | None = None, password: str | None = None) -> zenoh.Session:
-    cfg = ZenohConfig("client", listen=[], connect=[f"tcp/127.0.0.1:{port}"], user=user,
-                      password=password)
+    cfg = ZenohConfig(
+        "client", listen=[], connect=[f"tcp/127.0.0.1:{port}"], user=user, password=password
+    )
     return open_session(cfg)
 
 
@@ -78,7 +83,7 @@ def test_the_router_drops_what_a_process_may_not_publish(secure) -> None:
 
 
 def test_a_secure_run_is_the_normal_run(secure, tmp_path: Path) -> None:
-    scn, overrides, _, _ = secure
+    _, overrides, _, _ = secure
     args = ["marine", "--duration", "30", "--lockstep", "--out", str(tmp_path / "run")]
     for o in overrides:
         args += ["--set", o]
@@ -96,8 +101,15 @@ def test_secure_mode_needs_a_router_and_every_password(tmp_path: Path) -> None:
     creds.write_text("plant:x\nagent-0:y\n")
     from sim.scenario import ScenarioError
 
-    with pytest.raises(ScenarioError, match="network.mode = client"):
+    with pytest.raises(ScenarioError, match=r"network\.mode = client"):
         load("marine", ["security.enabled=true", f"security.credentials={creds}"])
     with pytest.raises(ScenarioError, match="no password for agent-1"):
-        load("marine", ["security.enabled=true", f"security.credentials={creds}",
-                        "network.mode=client", 'network.connect=["tcp/127.0.0.1:7447"]'])
+        load(
+            "marine",
+            [
+                "security.enabled=true",
+                f"security.credentials={creds}",
+                "network.mode=client",
+                'network.connect=["tcp/127.0.0.1:7447"]',
+            ],
+        )
