@@ -130,6 +130,28 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="ENDPOINT",
         help="another site's router to link to, e.g. tcp/10.1.0.1:7447; repeatable",
     )
+    p.add_argument(
+        "--scenario",
+        help="a fleet's scenario: in secure mode the router enforces its credentials and "
+        "access control",
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one value of --scenario; repeatable",
+    )
+
+    p = sub.add_parser(
+        "credentials",
+        help="write a credentials file for a fleet's secure mode",
+        description="Write user:password lines with fresh random passwords for the plant, "
+        "every agent and the observer role (logger, launcher).",
+    )
+    _scenario_args(p)
+    p.add_argument("--out", type=Path, required=True, help="the file to write (mode 0600)")
 
     p = sub.add_parser(
         "launch",
@@ -261,27 +283,30 @@ def _bus(scn, own: int | None, args: argparse.Namespace):
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
-    from agents.process import AgentTiming, make_core, run_agent
+    from agents.process import make_core, run_agent
+    from sim.netcfg import agent_timing, link_emulation
 
     scn = load(args.scenario, args.overrides)
     if not 0 <= args.id < scn.vehicles:
         raise ScenarioError(f"--id: must lie in 0 .. {scn.vehicles - 1}, got {args.id}")
     steps = _steps(scn, args.duration)
-    net = scn.network
     realtime = bool(args.realtime)
-    timing = AgentTiming(
-        realtime=realtime,
-        barrier_timeout=net.realtime_fraction * scn.horizon.dt / args.speed
-        if realtime
-        else net.lockstep_timeout,
-        startup_timeout=net.startup_timeout,
-    )
+    timing = agent_timing(scn, realtime, args.speed)
     _logging()
     bus = _bus(scn, 1 + args.id, args)
     try:
         n_x = 6 if scn.run.vehicle == "marine" else 3
         core = make_core(scn.controller, args.id)
-        return run_agent(core, bus, scn.run.fleet, steps, scn.run.s_init, n_x, timing)
+        return run_agent(
+            core,
+            bus,
+            scn.run.fleet,
+            steps,
+            scn.run.s_init,
+            n_x,
+            timing,
+            emulation=link_emulation(scn),
+        )
     finally:
         bus.close()
 
@@ -352,16 +377,19 @@ def cmd_router(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from net.session import ZenohConfig, open_session
+    from net.session import open_session
+    from sim.netcfg import router_config
 
+    scn = load(args.scenario, args.overrides) if args.scenario else None
     listen = args.listen or ["tcp/0.0.0.0:7447"]
     try:
-        session = open_session(ZenohConfig("router", listen=listen, connect=args.connect or []))
+        session = open_session(router_config(scn, listen, args.connect or []))
     except Exception as e:  # zenoh raises its own ZError for unusable endpoints
         print(f"flotilla: error: router on {listen}: {e}", file=sys.stderr)
         return 2
     links = f", linked to {', '.join(args.connect)}" if args.connect else ""
-    print(f"flotilla router: listening on {', '.join(listen)}{links}", flush=True)
+    secure = f", secure mode for fleet {scn.run.fleet!r}" if scn and scn.security.enabled else ""
+    print(f"flotilla router: listening on {', '.join(listen)}{links}{secure}", flush=True)
     done = threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda *_: done.set())
@@ -377,6 +405,20 @@ def _cli_args(args: argparse.Namespace, steps_duration: float) -> list[str]:
     out += ["--realtime", "--speed", str(args.speed)] if args.realtime else ["--lockstep"]
     out += ["--duration", repr(steps_duration)]
     return out
+
+
+def cmd_credentials(args: argparse.Namespace) -> int:
+    import os
+
+    from net.security import new_credentials
+
+    # The file need not exist yet: the scenario is read for its fleet size only.
+    scn = load(args.scenario, [*args.overrides, "security.enabled=false"])
+    fd = os.open(args.out, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(new_credentials(scn.vehicles))
+    print(f"wrote {args.out}: plant, agent-0 .. agent-{scn.vehicles - 1}, observer")
+    return 0
 
 
 def cmd_launch(args: argparse.Namespace) -> int:
@@ -399,7 +441,14 @@ def cmd_logger(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from sim.logger import Sinks, open_bus, open_recording, run_logger
+    # Last in line for the CPU, from the start: on a machine it shares with the fleet,
+    # the logger gets only what the fleet leaves idle (`bench logger`: lockstep runs
+    # 23 % longer without this, 2 % with it), so it may fall behind, never the fleet.
+    # `flotilla launch` starts the fleet once the logger listens, so it still sees step
+    # 0. Before rerun and zenoh start their threads, which inherit it (niceness is per
+    # thread on Linux).
+    os.nice(19)
+    from sim.logger import FleetLogger, Sinks, open_bus, open_recording, run_logger
     from sim.netcfg import zenoh_config
 
     scn = load(args.scenario, args.overrides)
@@ -412,30 +461,31 @@ def cmd_logger(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    _logging()
-    # Last in line for the CPU: on a machine it shares with the fleet, the logger gets
-    # only what the fleet leaves idle (`bench logger`: lockstep runs 23 % longer
-    # without this, 2 % with it). It may fall behind, never the fleet.
-    os.nice(19)
-    stop = threading.Event()
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, lambda *_: stop.set())
-    rec, url = open_recording(scn, sinks)
-    if url:
-        print(f"flotilla logger: web viewer at {url}", flush=True)
     try:
         cfg = zenoh_config(scn, None, args.mode, args.zenoh_listen, args.zenoh_connect)
     except ValueError as e:
         raise ScenarioError(f"network: {e}") from None
+    _logging()
+    stop = threading.Event()
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda *_: stop.set())
+    try:
+        rec, url = open_recording(scn, sinks)
+    except ValueError as e:
+        print(f"flotilla: error: logger: {e}", file=sys.stderr)
+        return 2
+    if url:
+        print(f"flotilla logger: web viewer at {url}", flush=True)
+    logger = FleetLogger(scn, rec, duration)
     bus = open_bus(cfg)
     try:
-        return run_logger(scn, bus, rec, duration, stop)
+        return run_logger(logger, bus, stop)
     finally:
         bus.close()
 
 
 def cmd_bench_logger(args: argparse.Namespace) -> int:
-    import os
+    import io
     import tempfile
 
     from sim.launch import launch
@@ -445,20 +495,28 @@ def cmd_bench_logger(args: argparse.Namespace) -> int:
         raise ScenarioError("--steps: at least 2, --repeat: at least 1")
     args.realtime, args.speed = False, 1.0
     run_s: dict[str, list[float]] = {"without": [], "with": []}
-    with tempfile.TemporaryDirectory() as tmp, open(os.devnull, "w") as quiet:
+    with tempfile.TemporaryDirectory() as tmp:
         report = Path(tmp) / "report.json"
         for _ in range(args.repeat):
             # Alternately, so that a drift of the machine's load hits both alike.
             for kind, logger in (("without", None), ("with", ["--save", f"{tmp}/run.rrd"])):
+                out = io.StringIO()
                 status = launch(
                     scn,
                     _cli_args(args, args.steps * scn.horizon.dt),
                     {"plant": ["--report", str(report)]},
-                    out=quiet,
+                    out=out,
                     logger=logger,
                 )
+                # A logger that fell by the wayside would make the ratio look good.
+                if logger and f"logger: {args.steps} steps logged" not in out.getvalue():
+                    status = status or 1
                 if status:
-                    print(f"flotilla: error: a benchmark run failed ({status})", file=sys.stderr)
+                    print(
+                        f"flotilla: error: a benchmark run {kind} logger failed ({status}):\n"
+                        + out.getvalue()[-2000:],
+                        file=sys.stderr,
+                    )
                     return status
                 run_s[kind].append(float(np.sum(json.loads(report.read_text())["step_ms"])) / 1e3)
     without, with_ = float(np.median(run_s["without"])), float(np.median(run_s["with"]))
@@ -649,6 +707,7 @@ def main(argv: list[str] | None = None) -> int:
         "router": cmd_router,
         "launch": cmd_launch,
         "compose": cmd_compose,
+        "credentials": cmd_credentials,
         "logger": cmd_logger,
         "bench": {"solve": cmd_bench_solve, "rounds": cmd_bench_rounds, "logger": cmd_bench_logger},
     }

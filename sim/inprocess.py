@@ -7,20 +7,31 @@ processes: the agent and plant shells cannot tell the difference.
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from agents.process import AgentTiming, make_core, run_agent
-from net.bus import MemoryBus, MemoryHub
+from agents.process import make_core, run_agent
+from net.bus import Bus, MemoryBus, MemoryHub
+from sim.netcfg import agent_timing, link_emulation
 from sim.plant_process import PlantReport, PlantTiming, run_plant
 from sim.scenario import Scenario
 
 
-def run_shells(scn: Scenario, steps: int, out: Path | None = None) -> PlantReport:
-    """A lockstep run of every shell on its own thread; returns the plant's report."""
+def run_shells(
+    scn: Scenario,
+    steps: int,
+    out: Path | None = None,
+    observers: Sequence[Callable[[Bus], Callable[[], None]]] = (),
+) -> PlantReport:
+    """A lockstep run of every shell on its own thread; returns the plant's report.
+
+    Each observer (a logger) gets its own bus before any shell starts, so it sees step 0,
+    and returns what to call once the run is over."""
     hub = MemoryHub()
     net = scn.network
     n_x = 6 if scn.run.vehicle == "marine" else 3
-    timing = AgentTiming(False, net.lockstep_timeout, net.startup_timeout)
+    timing = agent_timing(scn, realtime=False)
+    emulation = link_emulation(scn)
     status: dict[str, int] = {}
     cores = [make_core(scn.controller, i) for i in range(scn.vehicles)]
     gate = threading.Lock()
@@ -29,11 +40,13 @@ def run_shells(scn: Scenario, steps: int, out: Path | None = None) -> PlantRepor
         bus = MemoryBus(hub)
         try:
             status[f"agent {i}"] = run_agent(
-                cores[i], bus, scn.run.fleet, steps, scn.run.s_init, n_x, timing, gate
+                cores[i], bus, scn.run.fleet, steps, scn.run.s_init, n_x, timing, gate, emulation
             )
         finally:
             bus.close()
 
+    observer_buses = [MemoryBus(hub) for _ in observers]
+    finishers = [watch(b) for watch, b in zip(observers, observer_buses, strict=True)]
     threads = [threading.Thread(target=agent, args=(i,), daemon=True) for i in range(scn.vehicles)]
     for t in threads:
         t.start()
@@ -51,6 +64,9 @@ def run_shells(scn: Scenario, steps: int, out: Path | None = None) -> PlantRepor
         bus.close()
     for t in threads:
         t.join(timeout=30)
+    for finish, b in zip(finishers, observer_buses, strict=True):
+        finish()
+        b.close()
     failed = {k: v for k, v in status.items() if v} | ({"plant": code} if code else {})
     if failed:
         raise RuntimeError(f"in-process run failed: {failed}")

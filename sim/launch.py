@@ -9,6 +9,7 @@ orphans: the children are asked by the kernel to terminate if the launcher dies.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import signal
 import subprocess
@@ -26,6 +27,8 @@ from sim.netcfg import zenoh_config
 from sim.scenario import Scenario
 
 _PR_SET_PDEATHSIG = 1
+# What a logger prints once it listens (sim.logger.run_logger).
+_LOGGER_LISTENING = "logger: watching fleet"
 
 
 def _die_with_parent() -> None:
@@ -57,9 +60,12 @@ def launch(
     cli_args: Sequence[str],
     extra: dict[str, Sequence[str]] | None = None,
     out=sys.stdout,
+    logger: Sequence[str] | None = None,
 ) -> int:
     """Start `flotilla plant` and `flotilla agent --id i` with the same scenario
-    arguments `cli_args`; `extra` adds arguments per role ("plant", "agent")."""
+    arguments `cli_args`; `extra` adds arguments per role ("plant", "agent"). With
+    `logger`, start `flotilla logger` with those extra arguments first; the run never
+    depends on it."""
     extra = extra or {}
     base = [sys.executable, "-m", "sim.cli"]
     specs = [("plant", [*base, "plant", *cli_args, *extra.get("plant", ())])]
@@ -68,6 +74,7 @@ def launch(
         for i in range(scn.vehicles)
     ]
     children: list[Child] = []
+    watching: list[Child] = []
     stop = threading.Event()
     received: list[int] = []
 
@@ -77,26 +84,76 @@ def launch(
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
+        if logger is not None:
+            cmd = [*base, "logger", *cli_args, *logger]
+            watching.append(_start_logger(cmd, stop, out))
         for name, cmd in specs:
-            proc = subprocess.Popen(
-                cmd,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT,
-                text=True,
-                bufsize=1,
-                preexec_fn=_die_with_parent,
-            )
-            child = Child(name, proc)
+            child = Child(name, _popen(cmd))
             children.append(child)
             threading.Thread(target=_pump, args=(child, out), daemon=True).start()
-        pids = ", ".join(f"{c.name}={c.proc.pid}" for c in children)
+        pids = ", ".join(f"{c.name}={c.proc.pid}" for c in [*watching, *children])
         out.write(f"flotilla launch: started {pids}\n")
         _report_ready(scn, children, stop, out)
-        return _supervise(children, stop, received, out)
+        status = _supervise(children, stop, received, out)
+        if status == 0:
+            _let_finish(watching)
+        return status
     finally:
         _stop_all(children)
+        _stop_all(watching)
         for s, h in old.items():
             signal.signal(s, h)
+
+
+def _popen(cmd: list[str]) -> subprocess.Popen:
+    return subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        bufsize=1,
+        preexec_fn=_die_with_parent,
+    )
+
+
+def _start_logger(cmd: list[str], stop: threading.Event, out, timeout: float = 30.0) -> Child:
+    """Start the logger and give it until it listens before the fleet starts, so that
+    it sees step 0 (the fleet itself never waits for it)."""
+    child = Child("logger", _popen(cmd))
+    listening = threading.Event()
+    threading.Thread(target=_pump_watcher, args=(child, out, listening), daemon=True).start()
+    deadline = time.monotonic() + timeout
+    while not (listening.wait(0.1) or stop.is_set() or child.proc.poll() is not None):
+        if time.monotonic() > deadline:
+            break
+    if not listening.is_set():
+        out.write("flotilla launch: the logger is not listening; the fleet starts without it\n")
+    return child
+
+
+def _pump_watcher(child: Child, out, listening: threading.Event) -> None:
+    """A watcher's log, and its end: said, but no reason to stop the fleet."""
+    for line in child.proc.stdout:  # type: ignore[union-attr]
+        if _LOGGER_LISTENING in line:
+            listening.set()
+        out.write(f"[{child.name}] {line}")
+        out.flush()
+    child.proc.wait()
+    if child.proc.returncode:
+        out.write(
+            f"flotilla launch: {child.name} (pid {child.proc.pid}) ended: "
+            f"{child.describe_exit()}; the run does not depend on it\n"
+        )
+        out.flush()
+
+
+def _let_finish(watching: list[Child], timeout: float = 15.0) -> None:
+    """A logger leaves once it has seen the plant go and written what it got."""
+    deadline = time.monotonic() + timeout
+    for c in watching:
+        # One still busy is asked to stop by _stop_all, and flushes on SIGTERM.
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            c.proc.wait(max(0.0, deadline - time.monotonic()))
 
 
 def _report_ready(scn: Scenario, children: list[Child], stop: threading.Event, out) -> None:

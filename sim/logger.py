@@ -1,0 +1,527 @@
+"""`flotilla logger`: a watcher of one fleet that records its run in Rerun.
+
+The logger only subscribes (to `state/*`, `plan/*` and `metrics/*`, not to the ADMM
+traffic) and declares `alive/logger/0`, for which nobody waits, so it can come and go
+without the fleet noticing. The bus callbacks only queue the raw packets: the fleet's
+publishers block on congestion, so a callback that waited for a viewer or a disk would
+slow the run. One worker thread decodes, assembles and logs.
+
+A step is logged once the states of step k and the plans issued at step k of every
+vehicle are in; a logger that starts late begins with the first step it sees whole.
+Metrics are logged at their own step when every agent's have come. Each kind of row
+is one entity with one instance per vehicle, and rows go out as columns every 0.1 s:
+a dozen calls for many steps keep the logger's share of a busy machine small.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import queue
+import socket
+import threading
+import time
+import uuid
+from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from urllib.parse import quote
+
+import casadi as ca
+import numpy as np
+import rerun as rr
+import zenoh
+from matplotlib import colormaps
+
+from agents.hand import hand_state
+from agents.problem import make_flat
+from agents.splines import Basis
+from net import keys
+from net.bus import Bus, Subscription, Token, ZenohBus
+from net.codec import Decoder, receive
+from net.drops import DropCounter
+from net.messages import CmdMsg, MetricsMsg, StateMsg
+from net.session import ZenohConfig
+from sim.blueprint import blueprint
+from sim.runner import Fleet
+from sim.scenario import Scenario
+from sim.summary import desired
+
+log = logging.getLogger("flotilla.logger")
+
+# Points of a plan drawn over its horizon.
+_PLAN_POINTS = 51
+# Path samples per metre of arc length.
+_PATH_DENSITY = 2.0
+# Steps kept waiting for missing pieces; older ones can no longer complete in practice.
+_MAX_PENDING = 64
+# After the plant has gone, the last metrics may still be on their way from the agents.
+_QUIET_S, _QUIET_MAX_S = 0.3, 3.0
+# Rows wait at most this long (s) before they are logged and flushed: what a killed
+# logger can lose, and the delay a live viewer shows.
+_SEND_S = 0.1
+_METRICS = ("solve_ms", "barrier_ms", "bytes_sent")
+
+
+@dataclass(frozen=True)
+class Sinks:
+    """Where the recording goes; any combination, at least one."""
+
+    web: bool = False
+    spawn: bool = False
+    connect: str | None = None  # a running viewer's gRPC URL
+    save: Path | None = None
+    web_port: int = 9090
+    grpc_port: int = 9877  # not 9876, where a spawned native viewer listens
+
+    def any(self) -> bool:
+        return self.web or self.spawn or self.connect is not None or self.save is not None
+
+
+def open_bus(cfg: ZenohConfig) -> ZenohBus:
+    """The session of `cfg`, retrying connections every 0.1-0.5 s instead of zenoh's
+    1-4 s: a logger is often started before the fleet, and one retry late it would miss
+    the first seconds of a run."""
+    conf = cfg.to_json()
+    conf["connect"]["retry"] = {
+        "period_init_ms": 100,
+        "period_max_ms": 500,
+        "period_increase_factor": 1.5,
+    }
+    return ZenohBus(zenoh.open(zenoh.Config.from_json5(json.dumps(conf))))
+
+
+def _ensure_free(host: str, port: int, what: str) -> None:
+    with socket.socket() as s:
+        try:
+            s.bind((host, port))
+        except OSError as e:
+            raise ValueError(f"{what} port {port}: {e.strerror}") from None
+
+
+def open_recording(scn: Scenario, sinks: Sinks) -> tuple[rr.RecordingStream, str | None]:
+    """A recording streaming to `sinks`, with the fleet's layout; returns it and, with
+    `web`, the URL of a web viewer that opens already connected to it."""
+    rec = rr.RecordingStream("flotilla", recording_id=f"{scn.run.name}-{uuid.uuid4().hex[:12]}")
+    out: list = []
+    url = None
+    if sinks.save is not None:
+        sinks.save.parent.mkdir(parents=True, exist_ok=True)
+        out.append(rr.FileSink(sinks.save))
+    if sinks.connect is not None:
+        out.append(rr.GrpcSink(sinks.connect))
+    if sinks.spawn:
+        # The native viewer listens on rerun's default port, 9876.
+        rr.spawn(connect=False)
+        out.append(rr.GrpcSink())
+    if sinks.web:
+        # rerun only logs a gRPC port it cannot bind, and the viewer would stay empty.
+        _ensure_free("127.0.0.1", sinks.grpc_port, "gRPC")
+        _ensure_free("0.0.0.0", sinks.web_port, "web viewer")
+        server = rr.GrpcServerSink("127.0.0.1", sinks.grpc_port)
+        out.append(server)
+    rec.set_sinks(*out, default_blueprint=blueprint())
+    if sinks.web:
+        rr.serve_web_viewer(web_port=sinks.web_port, open_browser=False, connect_to=server.uri)
+        url = f"http://127.0.0.1:{sinks.web_port}/?url={quote(server.uri, safe='')}"
+    rec.send_recording_name(f"{scn.run.name}: {scn.vehicles} vehicles")
+    return rec, url
+
+
+def _colours(n: int) -> np.ndarray:
+    """The vehicles' colours, the same as in the PNG figures (sim.figures)."""
+    tab10 = colormaps["tab10"]
+    return np.array([[round(255 * c) for c in tab10(i % 10)] for i in range(n)], np.uint8)
+
+
+class _PlanPoints:
+    """The planned controlled-point trajectory of a plan over [0, T], in the world."""
+
+    def __init__(self, scn: Scenario) -> None:
+        h = scn.horizon
+        tau = np.linspace(0.0, h.T, _PLAN_POINTS)
+        self.marine = scn.run.vehicle == "marine"
+        if self.marine:
+            self._E = Basis.clamped_uniform(h.T, h.breakpoints - 1, h.degree).matrix(tau)
+        else:
+            # The unicycle's position is a nonlinear function of its flat outputs: build
+            # the CasADi graph once, here, before any thread runs (graphs are not
+            # thread-safe), and only evaluate it per plan.
+            flat = make_flat(scn.controller)
+            Y = ca.SX.sym("Y", flat.basis.n, 2)
+            self._position = ca.Function("plan_position", [Y], [flat.position_at(tau)(Y)])
+
+    def __call__(self, msg: CmdMsg) -> np.ndarray:
+        Y = msg.y.T
+        local = self._E @ Y if self.marine else np.asarray(self._position(Y))
+        theta = float(msg.frame[2])
+        c, s = math.cos(theta), math.sin(theta)
+        return msg.frame[:2] + local @ np.array([[c, s], [-s, c]])
+
+
+class StepLogger:
+    """Rerun rows of one fleet: the static scene once, then one step at a time."""
+
+    def __init__(self, scn: Scenario, rec: rr.RecordingStream, duration: float) -> None:
+        self.scn, self.rec = scn, rec
+        self.N = scn.vehicles
+        self.dt = scn.horizon.dt
+        self.marine = scn.run.vehicle == "marine"
+        self.fleet = Fleet(scn)
+        h = scn.horizon
+        self.basis = Basis.clamped_uniform(h.T, h.breakpoints - 1, h.degree)
+        self.plan_points = _PlanPoints(scn)
+        if self.marine:
+            self._L, self._current = scn.marine.L, np.asarray(scn.marine.current, float)
+        offs = self.fleet.offsets
+        rel = offs - offs.mean(axis=0)
+        # The formation's outline: offsets in order of their angle about the barycentre.
+        order = np.lexsort((np.hypot(*rel.T), np.arctan2(rel[:, 1], rel[:, 0])))
+        self._outline = np.append(order, order[0])
+        size = float(np.ptp(offs, axis=0).max()) if self.N > 1 else 1.0
+        self._arrow = 0.25 * max(size, 1.0)
+        self._steps: list[int] = []
+        self._rows: defaultdict[str, list] = defaultdict(list)
+        self._metric_steps: list[int] = []
+        self._metric_rows: defaultdict[str, list] = defaultdict(list)
+        self._static(duration)
+
+    def _static(self, duration: float) -> None:
+        rec, N = self.rec, self.N
+        s0 = self.scn.run.s_init
+        s = np.linspace(
+            s0 - 50.0,
+            s0 + self.scn.cost.U_d * duration + 100.0,
+            max(2, round((self.scn.cost.U_d * duration + 150.0) * _PATH_DENSITY)),
+        )
+        colours = _colours(N)
+        names = [f"vehicle {i}" for i in range(N)]
+        labels = [str(i) for i in range(N)]
+        # y up, as in the paper's figures and plane.png (a 2D view draws y down).
+        rec.log("plane", rr.Transform3D(mat3x3=np.diag([1.0, -1.0, 1.0])), static=True)
+        rec.log(
+            "plane/path",
+            rr.LineStrips2D([self.fleet.path.position(s)], colors=[[150, 150, 150]]),
+            static=True,
+        )
+        dot = rr.components.Radius.ui_points(5.0)
+        rec.log(
+            "plane/vehicles",
+            rr.Arrows2D.from_fields(colors=colours, labels=labels, radii=[0.4]),
+            static=True,
+        )
+        if self.marine:
+            rec.log("plane/hands", rr.Points2D.from_fields(colors=colours, radii=dot), static=True)
+        rec.log(
+            "plane/desired",
+            rr.Points2D.from_fields(
+                colors=colours // 2 + 127, radii=rr.components.Radius.ui_points(3.0)
+            ),
+            static=True,
+        )
+        rec.log("plane/plans", rr.LineStrips2D.from_fields(colors=colours), static=True)
+        for name, colour in (("desired", [110, 140, 200]), ("actual", [30, 30, 30])):
+            rec.log(
+                f"plane/formation/{name}", rr.LineStrips2D.from_fields(colors=[colour]), static=True
+            )
+        for entity in ("errors/norm", "errors/x", "errors/y", *(f"timing/{m}" for m in _METRICS)):
+            rec.log(entity, rr.SeriesLines(colors=colours, names=names), static=True)
+        rec.log("consensus/spread", rr.SeriesLines(names=["max s − min s"]), static=True)
+
+    def controlled_point(self, x: np.ndarray) -> np.ndarray:
+        """q_i(t_k): the hand position of a marine vehicle, else its position."""
+        if self.marine:
+            return hand_state(x, self._L, self._current)[0]
+        return x[:, :2]
+
+    def path_parameter(self, k: int, plans: list[CmdMsg]) -> np.ndarray:
+        """s_i(t_k) on the plan issued at step k, as the plant evaluates it: S[0] for a
+        fresh plan, further along for a fallback that re-issues an older one."""
+        tau = np.array([round((k * self.dt - p.t0) / self.dt) * self.dt for p in plans])
+        B = self.basis.matrix(tau)
+        return np.einsum("in,in->i", B, np.stack([p.s for p in plans]))
+
+    def log_step(self, k: int, states: list[StateMsg], plans: list[CmdMsg]) -> None:
+        """Buffer step k's rows; `send` logs them."""
+        x = np.stack([m.x for m in states])
+        q = self.controlled_point(x)
+        s = self.path_parameter(k, plans)
+        q_d = desired(self.fleet, s[None, :])[0]
+        e = q - q_d
+        heading = np.column_stack([np.cos(x[:, 2]), np.sin(x[:, 2])])
+        self._steps.append(k)
+        row = self._rows
+        row["origins"].append(x[:, :2])
+        row["vectors"].append(self._arrow * heading)
+        if self.marine:
+            row["hands"].append(q)
+        row["desired"].append(q_d)
+        row["plans"] += [self.plan_points(p) for p in plans]
+        row["formation/desired"].append(q_d[self._outline])
+        row["formation/actual"].append(q[self._outline])
+        row["errors/norm"].append(np.linalg.norm(e, axis=-1))
+        row["errors/x"].append(e[:, 0])
+        row["errors/y"].append(e[:, 1])
+        row["spread"].append(s.max() - s.min())
+        for p in plans:
+            if p.fallback:
+                self.event(k, f"agent {p.sender}: solver failed, previous plan re-issued", "WARN")
+
+    def log_metrics(self, k: int, metrics: list[MetricsMsg | None]) -> None:
+        """Buffer one step's metrics; an agent whose metrics never came is a gap (NaN)."""
+        self._metric_steps.append(k)
+        for attr in _METRICS:
+            self._metric_rows[attr].append([getattr(m, attr) if m else math.nan for m in metrics])
+
+    def event(self, k: int, text: str, level: str = "INFO") -> None:
+        self.rec.set_time("step", sequence=k)
+        self.rec.set_time("sim_time", duration=k * self.dt)
+        self.rec.log("events", rr.TextLog(text, level=level))
+
+    def _index(self, steps: list[int]) -> list[rr.TimeColumn]:
+        ks = np.asarray(steps, np.int64)
+        return [
+            rr.TimeColumn("step", sequence=ks),
+            rr.TimeColumn("sim_time", duration=ks * self.dt),
+        ]
+
+    def send(self) -> None:
+        """Log the buffered rows as columns: a dozen calls for many steps, where one
+        call per row would cost the machine the fleet runs on about twice the CPU."""
+        rec, N = self.rec, self.N
+        if self._steps:
+            idx, row = self._index(self._steps), self._rows
+            per_step = [N] * len(self._steps)
+            once = [1] * len(self._steps)
+
+            def points(name: str) -> list:
+                return rr.Points2D.columns(positions=np.concatenate(row[name])).partition(per_step)
+
+            def strips(name: str, lengths: list[int]) -> list:
+                return rr.LineStrips2D.columns(strips=row[name]).partition(lengths)
+
+            def scalars(name: str) -> list:
+                return rr.Scalars.columns(scalars=np.concatenate(row[name])).partition(per_step)
+
+            arrows = rr.Arrows2D.columns(
+                origins=np.concatenate(row["origins"]), vectors=np.concatenate(row["vectors"])
+            )
+            rec.send_columns("plane/vehicles", indexes=idx, columns=arrows.partition(per_step))
+            if self.marine:
+                rec.send_columns("plane/hands", indexes=idx, columns=points("hands"))
+            rec.send_columns("plane/desired", indexes=idx, columns=points("desired"))
+            rec.send_columns("plane/plans", indexes=idx, columns=strips("plans", per_step))
+            for name in ("formation/desired", "formation/actual"):
+                rec.send_columns(f"plane/{name}", indexes=idx, columns=strips(name, once))
+            for name in ("errors/norm", "errors/x", "errors/y"):
+                rec.send_columns(name, indexes=idx, columns=scalars(name))
+            spread = rr.Scalars.columns(scalars=np.asarray(row["spread"]))
+            rec.send_columns("consensus/spread", indexes=idx, columns=spread)
+            self._steps, self._rows = [], defaultdict(list)
+        if self._metric_steps:
+            idx = self._index(self._metric_steps)
+            per_step = [N] * len(self._metric_steps)
+            for attr in _METRICS:
+                values = np.asarray(self._metric_rows[attr], float).ravel()
+                column = rr.Scalars.columns(scalars=values).partition(per_step)
+                rec.send_columns(f"timing/{attr}", indexes=idx, columns=column)
+            self._metric_steps, self._metric_rows = [], defaultdict(list)
+
+
+@dataclass
+class _Pieces:
+    states: dict[int, StateMsg] = field(default_factory=dict)
+    plans: dict[int, CmdMsg] = field(default_factory=dict)
+
+
+class FleetLogger:
+    """Subscribes to one fleet on a bus and logs its steps as they complete.
+
+    `attach` may be given to `sim.inprocess.run_shells` as an observer: it returns the
+    function that drains, flushes and detaches once the run is over.
+    """
+
+    def __init__(self, scn: Scenario, rec: rr.RecordingStream, duration: float) -> None:
+        self.rows = StepLogger(scn, rec, duration)
+        self.rec = rec
+        self.N = scn.vehicles
+        self.fleet = scn.run.fleet
+        h = scn.horizon
+        n_x = 6 if scn.run.vehicle == "marine" else 3
+        self.decoder = Decoder(2, self.rows.basis.n, n_x)
+        self.drops = DropCounter(log)
+        self._degree, self._horizon = h.degree, h.T
+        self._inbox: queue.SimpleQueue[tuple[str, bytes] | None] = queue.SimpleQueue()
+        self._pending: dict[int, _Pieces] = {}
+        self._metrics: dict[int, dict[int, MetricsMsg]] = {}
+        self._dropped = [0] * self.N
+        self.logged: list[int] = []
+        self.last = -1  # the newest step logged
+        self._last_metrics = -1
+        self._last_packet = time.monotonic()
+        self._plant_seen = threading.Event()
+        self.plant_gone = threading.Event()
+        self._worker: threading.Thread | None = None
+        self._handles: list[Subscription | Token] = []
+        self.error: BaseException | None = None
+
+    # -- the shell ---------------------------------------------------------------------
+
+    def attach(self, bus: Bus) -> Callable[[], None]:
+        prefix = keys.prefix(self.fleet)
+        self._worker = threading.Thread(target=self._work, name="flotilla-logger", daemon=True)
+        self._worker.start()
+        for kind in (keys.Kind.STATE, keys.Kind.PLAN, keys.Kind.METRICS):
+            self._handles.append(bus.subscribe(f"{prefix}/{kind}/*", self._enqueue))
+        self._handles.append(bus.watch_alive(keys.alive(self.fleet, "plant", 0), self._on_plant))
+        self._handles.append(bus.declare_alive(keys.alive(self.fleet, "logger", 0)))
+        return self.close
+
+    def _enqueue(self, key: str, payload: bytes) -> None:
+        self._last_packet = time.monotonic()
+        self._inbox.put((key, payload))
+
+    def _on_plant(self, key: str, alive: bool) -> None:
+        if alive:
+            self._plant_seen.set()
+        elif self._plant_seen.is_set():
+            self.plant_gone.set()
+
+    def wait(self, stop: threading.Event) -> None:
+        """Until the plant has come and gone (and its last packets are in), `stop`, or
+        a failure of the worker."""
+        while not (self.plant_gone.wait(0.2) or stop.is_set() or self.error):
+            pass
+        deadline = time.monotonic() + _QUIET_MAX_S
+        while not (stop.is_set() or self.error) and time.monotonic() < deadline:
+            if time.monotonic() - self._last_packet >= _QUIET_S:
+                break
+            time.sleep(0.05)
+
+    def close(self) -> None:
+        """Stop listening, log what is in, flush the recording; raises what broke the
+        worker, if anything did."""
+        for h in self._handles:
+            h.undeclare()
+        self._handles.clear()
+        if self._worker is not None:
+            self._inbox.put(None)
+            self._worker.join()
+            self._worker = None
+        if self.error is None:
+            for k in sorted(self._metrics):
+                self._emit_metrics(k)
+            self.rows.send()
+        self.rec.flush()
+        if self.drops.total():
+            log.info("logger: dropped %s", self.drops.snapshot())
+        if self.error is not None:
+            raise RuntimeError("the logger's worker failed") from self.error
+
+    def _work(self) -> None:
+        sent = time.monotonic()
+        while True:
+            try:
+                item = self._inbox.get(timeout=_SEND_S)
+            except queue.Empty:
+                item = ()
+            if item is None:
+                return
+            if self.error is not None:
+                continue  # keep draining, so that the bus never backs up
+            try:
+                if item:
+                    self._handle(*item)
+                if time.monotonic() - sent >= _SEND_S:
+                    self.rows.send()
+                    # Started here, finished by rerun's own threads: a killed logger
+                    # leaves a recording of all but its last _SEND_S.
+                    self.rec.flush(timeout_sec=0.0)
+                    sent = time.monotonic()
+            except Exception as e:  # a bug here must not go unnoticed, nor reach the bus
+                log.exception("logger: failed on %s", item[0] if item else "a send")
+                self.error = e
+
+    # -- the core ----------------------------------------------------------------------
+
+    def _handle(self, key: str, payload: bytes) -> None:
+        msg = receive(self.decoder, self.drops, key, payload, 0)
+        if msg is None:
+            return
+        who = msg.vehicle if isinstance(msg, StateMsg) else msg.sender
+        if who >= self.N:
+            self.drops.count("sender", f"{key}: no vehicle {who} in a fleet of {self.N}")
+            return
+        if isinstance(msg, MetricsMsg):
+            self._offer_metrics(msg)
+            return
+        if isinstance(msg, CmdMsg) and (msg.degree, msg.horizon) != (self._degree, self._horizon):
+            self.drops.count("value", f"{key}: a plan of another horizon or degree")
+            return
+        if msg.step <= self.last:
+            return  # a piece of a step that is logged already or was given up
+        pieces = self._pending.setdefault(msg.step, _Pieces())
+        if isinstance(msg, StateMsg):
+            pieces.states[who] = msg
+        else:
+            pieces.plans[who] = msg
+        if len(pieces.states) == len(pieces.plans) == self.N:
+            self._complete(msg.step)
+        elif len(self._pending) > _MAX_PENDING:
+            self._give_up(min(self._pending))
+
+    def _complete(self, k: int) -> None:
+        for j in sorted(s for s in self._pending if s < k):
+            self._give_up(j)
+        pieces = self._pending.pop(k)
+        order = range(self.N)
+        self.rows.log_step(k, [pieces.states[i] for i in order], [pieces.plans[i] for i in order])
+        self.logged.append(k)
+        self.last = k
+
+    def _give_up(self, k: int) -> None:
+        pieces = self._pending.pop(k)
+        if self.last < 0:
+            return  # the logger started in the middle of this step
+        missing = [f"state {i}" for i in range(self.N) if i not in pieces.states]
+        missing += [f"plan {i}" for i in range(self.N) if i not in pieces.plans]
+        self.rows.event(k, f"step {k} not logged: no {', '.join(missing)}", "WARN")
+
+    def _offer_metrics(self, msg: MetricsMsg) -> None:
+        k, i = msg.step, msg.sender
+        if k <= self._last_metrics:
+            return
+        if msg.dropped > self._dropped[i]:
+            self.rows.event(
+                k,
+                f"agent {i}: {msg.dropped - self._dropped[i]} packets dropped "
+                f"({msg.dropped} in all)",
+                "WARN",
+            )
+            self._dropped[i] = msg.dropped
+        step = self._metrics.setdefault(k, {})
+        step[i] = msg
+        if len(step) == self.N:
+            for j in sorted(s for s in self._metrics if s <= k):
+                self._emit_metrics(j)
+
+    def _emit_metrics(self, k: int) -> None:
+        step = self._metrics.pop(k)
+        self.rows.log_metrics(k, [step.get(i) for i in range(self.N)])
+        self._last_metrics = k
+
+
+def run_logger(logger: FleetLogger, bus: Bus, stop: threading.Event) -> int:
+    """The logger process: log until the plant has gone or `stop` is set."""
+    finish = logger.attach(bus)
+    log.info("logger: watching fleet %r", logger.fleet)
+    logger.wait(stop)
+    try:
+        finish()
+    except RuntimeError:
+        return 1
+    first = f", steps {logger.logged[0]} .. {logger.last}" if logger.logged else ""
+    log.info("logger: %d steps logged%s", len(logger.logged), first)
+    return 0
