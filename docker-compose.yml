@@ -60,3 +60,12 @@ services:
     depends_on:
       router:
         condition: "service_healthy"
+  logger:
+    image: "flotilla:latest"
+    build: "."
+    command: ["logger", "marine", "--web", "--web-port", "9090", "--grpc-port", "9877", "--mode", "client", "--zenoh-connect", "tcp/router:7447", "--save", "/runs/marine.rrd"]
+    depends_on:
+      router:
+        condition: "service_healthy"
+    ports: ["9090:9090", "9877:9877"]
+    volumes: ["./runs:/runs"]

@@ -1,10 +1,10 @@
 """`flotilla compose`: the docker compose file of a fleet, generated from its scenario.
 
-One service per process: a Zenoh router (`flotilla router`), the plant and every agent,
-all from the project's image and connected as Zenoh clients to the router by its service
-name. Clients fail at once without a router, so they start when the router's port
-answers (a health check, not a sleep); after that the processes gate themselves on each
-other's liveliness, as they do anywhere else.
+One service per process: a Zenoh router (`flotilla router`), the plant, every agent and
+the logger serving the Rerun web viewer, all from the project's image and connected as
+Zenoh clients to the router by its service name. Clients fail at once without a router,
+so they start when the router's port answers (a health check, not a sleep); after that
+the processes gate themselves on each other's liveliness, as they do anywhere else.
 """
 
 from __future__ import annotations
@@ -22,12 +22,13 @@ def compose_services(
     scenario_arg: str,
     agents: int,
     speed: float = 10.0,
-    logger: list[str] | None = None,
-    web_port: int | None = None,
+    web_port: int = 9090,
+    grpc_port: int = 9877,
 ) -> dict:
     """The compose document as plain data. Every service builds the same image (compose
-    builds it once and reuses the cache). `logger` holds the logger's arguments after
-    the scenario (its service is left out when None); `web_port` is published from it."""
+    builds it once and reuses the cache). The logger serves the Rerun web viewer on
+    `web_port` and its data on `grpc_port`, both published: the page that the browser
+    opens fetches the data from the host too."""
     router = f"tcp/router:{ROUTER_PORT}"
     connect = ["--mode", "client", "--connect", router]
     scenario = [scenario_arg]
@@ -65,16 +66,27 @@ def compose_services(
             "command": ["agent", *common, "--id", str(i), *connect],
             "depends_on": after_router,
         }
-    if logger is not None:
-        svc: dict = {
-            **image,
-            "command": ["logger", *scenario, *logger],
-            "depends_on": after_router,
-            "volumes": ["./runs:/runs"],
-        }
-        if web_port is not None:
-            svc["ports"] = [f"{web_port}:{web_port}"]
-        services["logger"] = svc
+    services["logger"] = {
+        **image,
+        "command": [
+            "logger",
+            *scenario,
+            "--web",
+            "--web-port",
+            str(web_port),
+            "--grpc-port",
+            str(grpc_port),
+            "--mode",
+            "client",
+            "--zenoh-connect",
+            router,
+            "--save",
+            f"/runs/{scn.run.name}.rrd",
+        ],
+        "depends_on": after_router,
+        "ports": [f"{web_port}:{web_port}", f"{grpc_port}:{grpc_port}"],
+        "volumes": ["./runs:/runs"],
+    }
     return {"name": f"flotilla-{scn.run.fleet}", "services": services}
 
 

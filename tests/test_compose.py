@@ -47,7 +47,7 @@ def test_compose_file_matches_the_compose_specification() -> None:
 
 def test_every_command_is_a_flotilla_command_line() -> None:
     cmds = services(COMPOSE.read_text())
-    assert {"router", "plant", *(f"agent-{i}" for i in range(6))} <= cmds.keys()
+    assert {"router", "plant", "logger", *(f"agent-{i}" for i in range(6))} <= cmds.keys()
     parser = build_parser()
     for name, cmd in cmds.items():
         args = parser.parse_args(cmd)
@@ -68,13 +68,14 @@ def _wait_port(port: int, timeout: float) -> None:
 def test_the_services_run_by_hand_complete_the_demo(tmp_path: Path) -> None:
     """The compose file's commands as processes on this machine, in its order, with the
     router's service name and the runs volume mapped onto this machine."""
-    port = free_port_base(1)
+    port, web, grpc = free_port_base(1), free_port_base(1), free_port_base(1)
     cmds = services(COMPOSE.read_text())
 
     def local(cmd: list[str]) -> list[str]:
         text = json.dumps(cmd)
         text = text.replace("tcp/router:7447", f"tcp/127.0.0.1:{port}")
         text = text.replace("tcp/0.0.0.0:7447", f"tcp/127.0.0.1:{port}")
+        text = text.replace('"9090"', f'"{web}"').replace('"9877"', f'"{grpc}"')
         text = text.replace('"/runs/', f'"{tmp_path}/')
         return [sys.executable, "-m", "sim.cli", *json.loads(text)]
 
@@ -88,8 +89,8 @@ def test_the_services_run_by_hand_complete_the_demo(tmp_path: Path) -> None:
         plant = procs["plant"]
         assert plant.wait(timeout=240) == 0, (tmp_path / "plant.log").read_text()[-3000:]
         for name, p in procs.items():
-            if name.startswith("agent"):
-                assert p.wait(timeout=30) == 0, (tmp_path / f"{name}.log").read_text()[-2000:]
+            if name.startswith(("agent", "logger")):
+                assert p.wait(timeout=60) == 0, (tmp_path / f"{name}.log").read_text()[-2000:]
     finally:
         for p in procs.values():
             if p.poll() is None:
@@ -100,3 +101,5 @@ def test_the_services_run_by_hand_complete_the_demo(tmp_path: Path) -> None:
                     p.kill()
     summary = json.loads((tmp_path / "marine" / "summary.json").read_text())
     assert summary["fleet"]["max_path_error_after_60s"] <= 0.05
+    assert (tmp_path / "marine.rrd").stat().st_size > 10_000  # the logger's recording
+    assert "?url=" in (tmp_path / "logger.log").read_text()  # it served the web viewer
