@@ -227,34 +227,33 @@ def build_parser() -> argparse.ArgumentParser:
         "bench", help="benchmarks that print figures", description="Benchmarks that print figures."
     )
     bsub = p.add_subparsers(dest="bench", required=True, metavar="BENCH")
-    b = bsub.add_parser(
+
+    def bench(name: str, help: str, description: str) -> argparse.ArgumentParser:
+        b = bsub.add_parser(name, help=help, description=description)
+        _scenario_args(b)
+        b.add_argument("--steps", type=int, default=200, help="steps (default 200)")
+        b.add_argument("--json", action="store_true", help="print one JSON object")
+        return b
+
+    bench(
         "solve",
-        help="per-agent local-solve time over warm-started closed-loop steps",
-        description="Time every agent's local solve (25) over N warm-started closed-loop "
-        "steps of the in-process run (the initialisation rounds at t = 0 excluded).",
+        "per-agent local-solve time over warm-started closed-loop steps",
+        "Time every agent's local solve (25) over N warm-started closed-loop steps of the "
+        "in-process run (the initialisation rounds at t = 0 excluded).",
     )
-    _scenario_args(b)
-    b.add_argument("--steps", type=int, default=200, help="closed-loop steps (default 200)")
-    b.add_argument("--json", action="store_true", help="print one JSON object")
-    b = bsub.add_parser(
+    bench(
         "rounds",
-        help="per-step wall time of a lockstep run over Zenoh",
-        description="Launch a lockstep run over Zenoh and split its per-step wall time into "
-        "the solves and everything else (messages, barrier, plant).",
+        "per-step wall time of a lockstep run over Zenoh",
+        "Launch a lockstep run over Zenoh and split its per-step wall time into the solves "
+        "and everything else (messages, barrier, plant).",
     )
-    _scenario_args(b)
-    b.add_argument("--steps", type=int, default=200, help="steps (default 200)")
-    b.add_argument("--json", action="store_true", help="print one JSON object")
-    b = bsub.add_parser(
+    b = bench(
         "logger",
-        help="run time of a lockstep launch with and without a logger",
-        description="Launch the same lockstep run over Zenoh without and with a logger "
-        "writing a recording, alternately, and compare the plants' run times.",
+        "run time of a lockstep launch with and without a logger",
+        "Launch the same lockstep run over Zenoh without and with a logger writing a "
+        "recording, alternately, and compare the plants' run times.",
     )
-    _scenario_args(b)
-    b.add_argument("--steps", type=int, default=200, help="steps (default 200)")
     b.add_argument("--repeat", type=int, default=3, help="runs of each kind (default 3)")
-    b.add_argument("--json", action="store_true", help="print one JSON object")
     return parser
 
 
