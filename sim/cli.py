@@ -441,11 +441,11 @@ def cmd_logger(args: argparse.Namespace) -> int:
     import threading
 
     # Last in line for the CPU, from the start: on a machine it shares with the fleet,
-    # the logger gets only what the fleet leaves idle (`bench logger`: lockstep runs
-    # 23 % longer without this, 2 % with it), so it may fall behind, never the fleet.
-    # `flotilla launch` starts the fleet once the logger listens, so it still sees step
-    # 0. Before rerun and zenoh start their threads, which inherit it (niceness is per
-    # thread on Linux).
+    # the logger gets only what the fleet leaves idle, so it may fall behind, never the
+    # fleet (`bench logger` on two cores: lockstep runs 15-35 % longer without this,
+    # 2-12 % with it, most of which a subscriber doing nothing costs too). `flotilla launch`
+    # starts the fleet once the logger listens, so it still sees step 0. Before rerun
+    # and zenoh start their threads, which inherit it (niceness is per thread on Linux).
     os.nice(19)
     from sim.logger import FleetLogger, Sinks, open_bus, open_recording, run_logger
     from sim.netcfg import zenoh_config

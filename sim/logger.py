@@ -117,15 +117,17 @@ def open_recording(scn: Scenario, sinks: Sinks) -> tuple[rr.RecordingStream, str
         rr.spawn(connect=False)
         out.append(rr.GrpcSink())
     if sinks.web:
-        # rerun only logs a gRPC port it cannot bind, and the viewer would stay empty.
-        _ensure_free("127.0.0.1", sinks.grpc_port, "gRPC")
-        _ensure_free("0.0.0.0", sinks.web_port, "web viewer")
-        server = rr.GrpcServerSink("127.0.0.1", sinks.grpc_port)
-        out.append(server)
+        # Every interface, like the web viewer's server (which has no choice): a logger
+        # in a container is reached through published ports. rerun only logs a gRPC port
+        # it cannot bind, and the viewer would stay empty: check first.
+        for port, what in ((sinks.grpc_port, "gRPC"), (sinks.web_port, "web viewer")):
+            _ensure_free("0.0.0.0", port, what)
+        out.append(rr.GrpcServerSink("0.0.0.0", sinks.grpc_port))
     rec.set_sinks(*out, default_blueprint=blueprint())
     if sinks.web:
-        rr.serve_web_viewer(web_port=sinks.web_port, open_browser=False, connect_to=server.uri)
-        url = f"http://127.0.0.1:{sinks.web_port}/?url={quote(server.uri, safe='')}"
+        grpc = f"rerun+http://127.0.0.1:{sinks.grpc_port}/proxy"
+        rr.serve_web_viewer(web_port=sinks.web_port, open_browser=False, connect_to=grpc)
+        url = f"http://127.0.0.1:{sinks.web_port}/?url={quote(grpc, safe='')}"
     rec.send_recording_name(f"{scn.run.name}: {scn.vehicles} vehicles")
     return rec, url
 
