@@ -28,6 +28,11 @@ class ZenohConfig:
     password: str | None = None
     users_file: str | None = None
     access_control: dict | None = None
+    # TLS (net.tls): every process checks the router against the fleet's CA; the router
+    # also presents its certificate and key.
+    tls_ca: str | None = None
+    tls_certificate: str | None = None
+    tls_private_key: str | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in _MODES:
@@ -55,10 +60,19 @@ class ZenohConfig:
             "connect": {"endpoints": list(self.connect)},
             "scouting": scouting,
         }
+        transport: dict = {}
         if self.user is not None:
-            out["transport"] = {"auth": {"usrpwd": {"user": self.user, "password": self.password}}}
+            transport["auth"] = {"usrpwd": {"user": self.user, "password": self.password}}
         if self.users_file is not None:
-            out["transport"] = {"auth": {"usrpwd": {"dictionary_file": self.users_file}}}
+            transport["auth"] = {"usrpwd": {"dictionary_file": self.users_file}}
+        if self.tls_ca is not None:
+            tls = {"root_ca_certificate": self.tls_ca}
+            if self.tls_certificate is not None:
+                tls["listen_certificate"] = self.tls_certificate
+                tls["listen_private_key"] = self.tls_private_key
+            transport["link"] = {"tls": tls}
+        if transport:
+            out["transport"] = transport
         if self.access_control is not None:
             out["access_control"] = self.access_control
         return out

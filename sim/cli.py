@@ -148,10 +148,24 @@ def build_parser() -> argparse.ArgumentParser:
         "credentials",
         help="write a credentials file for a fleet's secure mode",
         description="Write user:password lines with fresh random passwords for the plant, "
-        "every agent and the observer role (logger, launcher).",
+        "every agent and the observer role (logger, launcher); with --tls, also the "
+        "fleet's certificate authority and the router's certificate.",
     )
     _scenario_args(p)
-    p.add_argument("--out", type=Path, required=True, help="the file to write (mode 0600)")
+    p.add_argument("--out", type=Path, help="the credentials file to write (mode 0600)")
+    p.add_argument(
+        "--tls",
+        type=Path,
+        metavar="DIR",
+        help="also make a CA and the router's TLS certificate in DIR (needs openssl)",
+    )
+    p.add_argument(
+        "--host",
+        action="append",
+        metavar="NAME",
+        help="a name or address clients use to reach the router, for its certificate "
+        "(default localhost and 127.0.0.1); repeatable",
+    )
 
     p = sub.add_parser(
         "launch",
@@ -380,7 +394,8 @@ def cmd_router(args: argparse.Namespace) -> int:
     from sim.netcfg import router_config
 
     scn = load(args.scenario, args.overrides) if args.scenario else None
-    listen = args.listen or ["tcp/0.0.0.0:7447"]
+    tls = scn is not None and scn.security.tls
+    listen = args.listen or [f"{'tls' if tls else 'tcp'}/0.0.0.0:7447"]
     try:
         session = open_session(router_config(scn, listen, args.connect or []))
     except Exception as e:  # zenoh raises its own ZError for unusable endpoints
@@ -388,6 +403,7 @@ def cmd_router(args: argparse.Namespace) -> int:
         return 2
     links = f", linked to {', '.join(args.connect)}" if args.connect else ""
     secure = f", secure mode for fleet {scn.run.fleet!r}" if scn and scn.security.enabled else ""
+    secure += ", TLS" if tls else ""
     print(f"flotilla router: listening on {', '.join(listen)}{links}{secure}", flush=True)
     done = threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):
@@ -410,13 +426,29 @@ def cmd_credentials(args: argparse.Namespace) -> int:
     import os
 
     from net.security import new_credentials
+    from net.tls import new_tls
 
-    # The file need not exist yet: the scenario is read for its fleet size only.
-    scn = load(args.scenario, [*args.overrides, "security.enabled=false"])
-    fd = os.open(args.out, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as f:
-        f.write(new_credentials(scn.vehicles))
-    print(f"wrote {args.out}: plant, agent-0 .. agent-{scn.vehicles - 1}, observer")
+    # The files need not exist yet: the scenario is read for its fleet size only.
+    scn = load(args.scenario, [*args.overrides, "security.enabled=false", "security.tls_ca="])
+    if args.out:
+        fd = os.open(args.out, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write(new_credentials(scn.vehicles))
+        print(f"wrote {args.out}: plant, agent-0 .. agent-{scn.vehicles - 1}, observer")
+    if args.tls:
+        try:
+            files = new_tls(args.tls, args.host or ["localhost", "127.0.0.1"])
+        except (RuntimeError, ValueError) as e:
+            print(f"flotilla: error: --tls: {e}", file=sys.stderr)
+            return 2
+        print(
+            f"wrote {args.tls}: CA {files.ca.name} (for every process), router certificate "
+            f"{files.certificate.name} and key {files.private_key.name}, CA key ca.key "
+            "(keep it offline)"
+        )
+    if not args.out and not args.tls:
+        print("flotilla: error: nothing to write: give --out, --tls or both", file=sys.stderr)
+        return 2
     return 0
 
 

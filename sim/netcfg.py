@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from agents.process import AgentTiming, LinkEmulation
 from net.security import agent_user, fleet_acl, read_credentials
 from net.session import ZenohConfig
@@ -30,6 +32,8 @@ def zenoh_config(
         if scn.security.enabled:
             user = "plant" if own == 0 else "observer" if own is None else agent_user(own - 1)
             cfg.user, cfg.password = user, read_credentials(scn.security.credentials)[user]
+        if scn.security.tls:
+            cfg.tls_ca = scn.security.tls_ca
         return cfg
     eps = endpoints(scn)
     mine = [eps[own]] if own is not None else [f"tcp/{net.host}:0"]
@@ -44,6 +48,19 @@ def router_config(scn: Scenario | None, listen: list[str], connect: list[str]) -
     if scn is not None and scn.security.enabled:
         cfg.users_file = scn.security.credentials
         cfg.access_control = fleet_acl(scn.run.fleet, scn.vehicles)
+    if scn is not None and scn.security.tls:
+        sec = scn.security
+        for name, value in (
+            ("tls_certificate", sec.tls_certificate),
+            ("tls_private_key", sec.tls_private_key),
+        ):
+            if not value or not Path(value).is_file():
+                raise ValueError(f"security.{name}: the router needs its file, got {value!r}")
+        cfg.tls_ca, cfg.tls_certificate, cfg.tls_private_key = (
+            sec.tls_ca,
+            sec.tls_certificate,
+            sec.tls_private_key,
+        )
     return cfg
 
 

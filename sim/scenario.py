@@ -149,6 +149,15 @@ class SecurityConfig:
 
     enabled: bool = False
     credentials: str = ""  # file of `user:password` lines (`flotilla credentials` writes one)
+    # TLS on the links to the router (net.tls; `flotilla credentials --tls` writes these):
+    # every process needs the CA's certificate, the router also its own certificate and key.
+    tls_ca: str = ""
+    tls_certificate: str = ""
+    tls_private_key: str = ""
+
+    @property
+    def tls(self) -> bool:
+        return bool(self.tls_ca)
 
 
 @dataclass(frozen=True)
@@ -401,6 +410,15 @@ def check(s: Scenario) -> None:
             raise ScenarioError(f"security.credentials: {e}") from None
         missing = [u for u in users(s.vehicles) if u not in creds]
         need(not missing, "security.credentials", f"no password for {', '.join(missing)}")
+    if s.security.tls:
+        need(net.mode == "client", "security.tls_ca", "TLS needs network.mode = client")
+        plain = [e for e in net.connect if not e.startswith("tls/")]
+        need(not plain, "network.connect", f"with TLS every endpoint is tls/..., not {plain}")
+        need(
+            FilePath(s.security.tls_ca).is_file(),
+            "security.tls_ca",
+            f"no such file {s.security.tls_ca!r}",
+        )
     n = s.vehicles
     ini = s.initial
     need(

@@ -113,3 +113,74 @@ def test_secure_mode_needs_a_router_and_every_password(tmp_path: Path) -> None:
                 'network.connect=["tcp/127.0.0.1:7447"]',
             ],
         )
+
+
+@pytest.fixture()
+def secure_tls(tmp_path: Path):
+    creds, tls = tmp_path / "users.txt", tmp_path / "tls"
+    res = subprocess.run(
+        [*CLI, "credentials", "marine", "--out", str(creds), "--tls", str(tls)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 0, res.stderr
+    port = free_port_base(1)
+    overrides = [
+        "security.enabled=true",
+        f"security.credentials={creds}",
+        f"security.tls_ca={tls / 'ca.pem'}",
+        f"security.tls_certificate={tls / 'router.pem'}",
+        f"security.tls_private_key={tls / 'router.key'}",
+        "network.mode=client",
+        f'network.connect=["tls/127.0.0.1:{port}"]',
+    ]
+    scn = load("marine", overrides)
+    router = open_session(router_config(scn, [f"tls/127.0.0.1:{port}"], []))
+    yield overrides, port, read_credentials(creds), tls
+    router.close()
+
+
+def test_tls_admits_only_clients_that_trust_the_fleet_ca(secure_tls, tmp_path: Path) -> None:
+    _, port, creds, tls = secure_tls
+
+    def client(endpoint: str, ca: Path | None) -> zenoh.Session:
+        cfg = ZenohConfig(
+            "client", listen=[], connect=[endpoint], user="plant", password=creds["plant"]
+        )
+        cfg.tls_ca = str(ca) if ca else None
+        return open_session(cfg)
+
+    with pytest.raises(zenoh.ZError):
+        client(f"tcp/127.0.0.1:{port}", None)  # plain TCP to the TLS port
+    other = tmp_path / "other"
+    from net.tls import new_tls
+
+    new_tls(other, ["127.0.0.1"])
+    with pytest.raises(zenoh.ZError):
+        client(f"tls/127.0.0.1:{port}", other / "ca.pem")  # a stranger's CA
+    client(f"tls/127.0.0.1:{port}", tls / "ca.pem").close()
+
+
+def test_a_secure_run_over_tls_is_the_normal_run(secure_tls, tmp_path: Path) -> None:
+    overrides = secure_tls[0]
+    args = ["marine", "--duration", "20", "--lockstep", "--out", str(tmp_path / "run")]
+    for o in overrides:
+        args += ["--set", o]
+    res = subprocess.run([*CLI, "launch", *args], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout[-3000:]
+    run_shells(load("marine"), 20, tmp_path / "ref")
+    q = np.load(tmp_path / "run" / "timeseries.npz")["q"]
+    q_ref = np.load(tmp_path / "ref" / "timeseries.npz")["q"]
+    assert np.abs(q - q_ref).max() <= 1e-9
+
+
+def test_tls_needs_tls_endpoints_and_the_ca_file(tmp_path: Path) -> None:
+    from sim.scenario import ScenarioError
+
+    client = ["network.mode=client", 'network.connect=["tcp/127.0.0.1:7447"]']
+    with pytest.raises(ScenarioError, match=r"network\.connect: with TLS every endpoint"):
+        load("marine", [*client, f"security.tls_ca={tmp_path / 'ca.pem'}"])
+    tls_client = ["network.mode=client", 'network.connect=["tls/127.0.0.1:7447"]']
+    with pytest.raises(ScenarioError, match=r"security\.tls_ca: no such file"):
+        load("marine", [*tls_client, f"security.tls_ca={tmp_path / 'ca.pem'}"])
