@@ -76,11 +76,16 @@ class PlantConfig:
 
 @dataclass(frozen=True)
 class InitialConfig:
-    """Initial poses: positions (N × 2, of the body origin), headings (rad), surge speeds."""
+    """Initial poses: positions (N × 2, of the body origin), headings (rad), surge speeds.
+
+    When `positions` does not hold one pair per vehicle (a fleet resized with
+    `--set formation.vehicles=N`), all three are generated instead: each vehicle on its
+    formation slot at s(0), `behind` metres back along the path (sim.initial)."""
 
     positions: list[list[float]] = field(default_factory=list)
     headings: list[float] = field(default_factory=list)
     speeds: list[float] = field(default_factory=list)
+    behind: float = 15.0  # m, for generated poses only
 
 
 @dataclass(frozen=True)
@@ -231,10 +236,27 @@ def load(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()) -> Scen
         apply_override(data, item)
     try:
         scn = build(Scenario, data, "")
+        scn = _initial_by_rule(scn)
         check(scn)
     except ScenarioError as e:
         raise ScenarioError(f"scenario {path}: {e}") from None
     return scn
+
+
+def _initial_by_rule(scn: Scenario) -> Scenario:
+    """Poses by rule (sim.initial) when the lists do not match the fleet's size; a
+    formation or path that cannot be built is left to `check` to name."""
+    from sim.initial import behind_slots
+
+    ini = scn.initial
+    if len(ini.positions) == scn.vehicles:
+        return scn
+    try:
+        p = behind_slots(scn.formation, scn.path, scn.run.s_init, ini.behind)
+    except (TypeError, ValueError):
+        return scn
+    poses = dataclasses.replace(ini, positions=p.positions, headings=p.headings, speeds=p.speeds)
+    return dataclasses.replace(scn, initial=poses)
 
 
 def apply_override(data: dict, item: str) -> None:

@@ -1,0 +1,38 @@
+"""Initial poses by rule, for fleets whose size differs from the scenario's lists.
+
+`--set formation.vehicles=24` on a scenario written for six vehicles leaves its
+`[initial]` lists one per vehicle short. Rather than ask for 24 hand-written poses,
+the loader places vehicle i on its formation slot at s(0), `behind` metres back along
+the path's tangent, heading along the tangent, at rest: every vehicle starts behind
+where it should be, as the shipped marine scenario's hand-written poses do (about
+15 m behind the triangle's slots), and the fleet closes up in the first steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from agents.config import FormationConfig, PathConfig
+from agents.formation import offsets
+from agents.paths import make_path
+
+
+@dataclass(frozen=True)
+class Poses:
+    positions: list[list[float]]
+    headings: list[float]
+    speeds: list[float]
+
+
+def behind_slots(formation: FormationConfig, path: PathConfig, s0: float, behind: float) -> Poses:
+    """Body-origin positions `behind` metres back from the slots p(s0) + R_p(s0) Δp_i (9)."""
+    p = make_path(path.kind, **path.params)
+    s = np.array(s0, float)
+    t = p.tangent(s)
+    slots = p.position(s) + offsets(formation) @ p.rotation(s).T
+    pos = slots - behind * t
+    heading = float(np.arctan2(t[1], t[0]))
+    n = len(pos)
+    return Poses(pos.tolist(), [heading] * n, [0.0] * n)
