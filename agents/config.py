@@ -22,6 +22,9 @@ class HorizonConfig:
     quadrature_nodes: int = 8  # Gauss–Legendre nodes per knot interval for (16a)
     fit_nodes: int = 24  # Chebyshev nodes of the local path fit
     fit_weight_length: float = 5.0  # ℓ of the fit's weights 1/(1 + σ/ℓ)² (agents.paths)
+    # "spline": y_i, s_i as B-splines (§3.1); "collocation": sampled at every ΔT over
+    # [0, T], the baseline of agents.collocation
+    parametrisation: str = "spline"
 
 
 @dataclass(frozen=True)

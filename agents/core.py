@@ -16,6 +16,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from agents.admm import packet, relax
+from agents.collocation import CollocationProblem
 from agents.config import ControllerConfig
 from agents.flat import Frame, rotation
 from agents.paths import LocalFit, Path
@@ -31,8 +32,8 @@ class Plan:
 
     step: int
     t0: float
-    Y: np.ndarray  # (n, n_q) output coefficients
-    S: np.ndarray  # (n,) coefficients of s_i
+    Y: np.ndarray  # (n, n_q) output coefficients of the command spline (agents.command)
+    S: np.ndarray  # (n,) its coefficients of s_i
     frame: Frame
     fallback: bool = False
 
@@ -61,6 +62,13 @@ class StepOut:
     status: str
 
 
+def make_problem(cfg: ControllerConfig) -> LocalProblem | CollocationProblem:
+    """The local problem of the scenario's `horizon.parametrisation`."""
+    if cfg.horizon.parametrisation == "collocation":
+        return CollocationProblem(cfg)
+    return LocalProblem(cfg)
+
+
 class AgentCore:
     """Agent i's local problem, built once, and its relaxed-ADMM bookkeeping."""
 
@@ -71,18 +79,17 @@ class AgentCore:
         neighbours: list[int],
         offset: np.ndarray,
         path: Path,
-        problem: LocalProblem | None = None,
+        problem: LocalProblem | CollocationProblem | None = None,
     ) -> None:
         self.cfg, self.agent, self.neighbours = cfg, agent, list(neighbours)
         self.offset = np.asarray(offset, float)
         self.path = path
-        self.problem = problem or LocalProblem(cfg)
+        self.problem = problem or make_problem(cfg)
         self.flat = self.problem.flat
-        basis = self.flat.basis
         h = cfg.horizon
         self.fit = LocalFit(h.s_T, h.m, h.fit_nodes, h.fit_weight_length)
-        self.shift = basis.shift_map(h.dt)
-        self.s_at_dt = basis.matrix(np.array([h.dt]))[0]
+        self.shift, self.shift_y = self.problem.shift, self.problem.shift_y
+        self.s_at_dt = self.problem.s_at_dt
         self.Q_half = sqrt_psd(np.asarray(cfg.cost.Q_p, float))
         L = self.problem.layout
         self._lbx = np.full(L.n_x, -np.inf)
@@ -91,7 +98,7 @@ class AgentCore:
     def start(self, x0: np.ndarray, s_init: float = 0.0) -> Memory:
         """Initial guess before the K_init rounds: the vehicle's own motion, s moving at
         U_d, and z at the consensus value ρ s (so the first rounds are not pulled to 0)."""
-        S = s_init + self.cfg.cost.U_d * self.flat.basis.greville
+        S = s_init + self.cfg.cost.U_d * self.problem.s_nodes
         rho = self.cfg.admm.rho
         return Memory(
             Y=self.flat.initial_guess(x0),
@@ -107,7 +114,7 @@ class AgentCore:
         s_i(t) to the previous plan's value at ΔT (C3)."""
         if advance:
             s0 = float(self.s_at_dt @ mem.S)
-            Y, S = self.shift @ mem.Y, self.shift @ mem.S
+            Y, S = self.shift_y @ mem.Y, self.shift @ mem.S
             z = {j: self.shift @ v for j, v in mem.z.items()}
         else:
             s0, Y, S, z = float(mem.S[0]), mem.Y, mem.S, mem.z
@@ -138,18 +145,18 @@ class AgentCore:
         ok = res.success and bool(np.all(np.isfinite(res.x)))
 
         if ok:
-            Y, S = res.x[: L.n_y].reshape((L.n, 2), order="F"), res.x[L.n_y :] + s0
+            Y, S = res.x[: L.n_y].reshape((-1, 2), order="F"), res.x[L.n_y :] + s0
             lam_g = res.lam_g
-            plan = Plan(step, t, Y, S, frame)
+            plan = Plan(step, t, *self.problem.command(Y, S), frame)
             fallbacks = mem.fallbacks
         else:
             # Keep flying the last plan that worked; stale multipliers would make the
             # next solve fail as well, so start them from zero. The last finite iterate
             # is still the best guess for the next round.
             xw = res.x if np.all(np.isfinite(res.x)) else x0
-            Y, S = xw[: L.n_y].reshape((L.n, 2), order="F"), xw[L.n_y :] + s0
+            Y, S = xw[: L.n_y].reshape((-1, 2), order="F"), xw[L.n_y :] + s0
             lam_g = np.zeros_like(mem.lam_g)
-            previous = mem.plan or Plan(step, t, Y, S, frame)
+            previous = mem.plan or Plan(step, t, *self.problem.command(Y, S), frame)
             plan = replace(previous, step=step, fallback=True)
             fallbacks = mem.fallbacks + 1
 

@@ -184,6 +184,17 @@ class LocalProblem:
         g, lbg, ubg = self.flat.constraints(Y)
         self.solver = Solver(NlpSpec(x, p, r, phi, ca.SX(g), lbg, ubg), self.cfg.solver)
         self.n_g = self.solver.n_g
+        # What agents.core needs of a parametrisation (see agents.collocation): s_i's
+        # coefficients sit at the Greville abscissae, one shift map serves y, s and z
+        # (Algorithm 1), and the command is the spline itself.
+        basis, h = self.flat.basis, self.cfg.horizon
+        self.s_nodes = basis.greville
+        self.shift = self.shift_y = basis.shift_map(h.dt)
+        self.s_at_dt = basis.matrix(np.array([h.dt]))[0]
+        self.command_degree = h.degree
+
+    def command(self, Y: np.ndarray, S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return Y, S
 
 
 @dataclass(eq=False)

@@ -128,7 +128,7 @@ def run_agent(
     take turns, so each one's solve time is its own."""
     gate = gate or nullcontext()
     cfg, agent, nbrs = core.cfg, core.agent, core.neighbours
-    n = core.flat.basis.n
+    n = core.problem.layout.n  # entries of s_i, so of every ADMM packet
     decoder = Decoder(2, n, n_x)
     drops = DropCounter(logging.getLogger(f"flotilla.agent.{agent}"))
     barrier: NeighbourBarrier[np.ndarray] = NeighbourBarrier(nbrs, timing.barrier_timeout, drops)
@@ -201,7 +201,7 @@ def run_agent(
                 compute_ms += (time.perf_counter() - t0) * 1e3
             solve_ms += out.solve_ms
             if r == rounds - 1:
-                cmd = encode(plan_to_msg(out.plan, agent, h.degree, h.T))
+                cmd = encode(plan_to_msg(out.plan, agent, core.problem.command_degree, h.T))
                 bus.publish(cmd_key, cmd)
                 bus.publish(plan_key, cmd)
             for j, w in out.outbox.items():

@@ -35,9 +35,9 @@ import rerun as rr
 import zenoh
 from matplotlib import colormaps
 
+from agents.command import command_basis
 from agents.hand import hand_state
 from agents.problem import make_flat
-from agents.splines import Basis
 from net import keys
 from net.bus import Bus, Subscription, Token, ZenohBus
 from net.codec import Decoder, receive
@@ -146,7 +146,7 @@ class _PlanPoints:
         tau = np.linspace(0.0, h.T, _PLAN_POINTS)
         self.marine = scn.run.vehicle == "marine"
         if self.marine:
-            self._E = Basis.clamped_uniform(h.T, h.breakpoints - 1, h.degree).matrix(tau)
+            self._E = command_basis(h).matrix(tau)
         else:
             # The unicycle's position is a nonlinear function of its flat outputs: build
             # the CasADi graph once, here, before any thread runs (graphs are not
@@ -173,7 +173,7 @@ class StepLogger:
         self.marine = scn.run.vehicle == "marine"
         self.fleet = Fleet(scn)
         h = scn.horizon
-        self.basis = Basis.clamped_uniform(h.T, h.breakpoints - 1, h.degree)
+        self.basis = command_basis(h)  # the spline the plans carry
         self.plan_points = _PlanPoints(scn)
         if self.marine:
             self._L, self._current = scn.marine.L, np.asarray(scn.marine.current, float)
@@ -354,7 +354,7 @@ class FleetLogger:
         n_x = 6 if scn.run.vehicle == "marine" else 3
         self.decoder = Decoder(2, self.rows.basis.n, n_x)
         self.drops = DropCounter(log)
-        self._degree, self._horizon = h.degree, h.T
+        self._degree, self._horizon = self.rows.basis.degree, h.T
         self._inbox: queue.SimpleQueue[tuple[str, bytes] | None] = queue.SimpleQueue()
         self._pending: dict[int, _Pieces] = {}
         self._metrics: dict[int, dict[int, MetricsMsg]] = {}

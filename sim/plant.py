@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agents.command import command_basis
 from agents.core import Plan
 from agents.hand import hand_state
-from agents.splines import Basis
 from sim.marine import MarineParams
 from sim.scenario import Scenario
 from sim.stepper import FleetStepper
@@ -40,7 +40,7 @@ class PlantCore:
     def __init__(self, scn: Scenario) -> None:
         self.scn = scn
         h = scn.horizon
-        self.basis = Basis.clamped_uniform(h.T, h.breakpoints - 1, h.degree)
+        self.basis = command_basis(h)  # the spline every command carries
         self.dt, self.n_sub = h.dt, scn.substeps
         self.h = self.dt / self.n_sub
         self.marine = scn.run.vehicle == "marine"

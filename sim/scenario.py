@@ -353,6 +353,22 @@ def check(s: Scenario) -> None:
     need(h.quadrature_nodes >= 1, "horizon.quadrature_nodes", "must be at least 1")
     need(h.fit_nodes >= h.m + 1, "horizon.fit_nodes", f"must be at least horizon.m + 1 = {h.m + 1}")
     need(h.fit_weight_length > 0, "horizon.fit_weight_length", "must be positive")
+    need(
+        h.parametrisation in ("spline", "collocation"),
+        "horizon.parametrisation",
+        f"must be spline or collocation, got {h.parametrisation!r}",
+    )
+    if h.parametrisation == "collocation":
+        need(
+            s.run.vehicle == "marine",
+            "horizon.parametrisation",
+            "collocation is implemented for the marine vehicle only",
+        )
+        need(
+            abs(h.T / h.dt - round(h.T / h.dt)) < 1e-9,
+            "horizon.dt",
+            f"must divide horizon.T = {h.T} for collocation (samples every dt)",
+        )
     need(c.U_d > 0, "cost.U_d", "must be positive")
     need(
         h.s_T >= c.U_d * h.T,

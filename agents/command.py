@@ -1,0 +1,25 @@
+"""The spline a command carries (net.messages.CmdMsg), per parametrisation.
+
+The autopilot flies a clamped uniform B-spline on [0, T] whatever the controller
+optimises: with `horizon.parametrisation = "spline"` it is the very spline of the
+local problem (§3.1); with "collocation" it is the quadratic spline with a knot at
+every sample, which is exactly the trajectory of the sampled problem (ÿ constant
+between samples, agents.collocation).
+"""
+
+from __future__ import annotations
+
+from agents.config import HorizonConfig
+from agents.splines import Basis
+
+
+def samples(h: HorizonConfig) -> int:
+    """Number of sampling intervals T/ΔT of the collocation grid."""
+    return round(h.T / h.dt)
+
+
+def command_basis(h: HorizonConfig) -> Basis:
+    """The basis of the command's y and s coefficients."""
+    if h.parametrisation == "collocation":
+        return Basis.clamped_uniform(h.T, samples(h), 2)
+    return Basis.clamped_uniform(h.T, h.breakpoints - 1, h.degree)
