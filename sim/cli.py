@@ -176,6 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_args(p)
     _mode_args(p)
     p.add_argument("--out", type=Path, help="folder for the run's files (default runs/NAME)")
+    p.add_argument("--report", type=Path, help="write the plant's timing report (JSON) here")
     p.add_argument(
         "--web",
         action="store_true",
@@ -236,6 +237,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agents", type=int, help="number of agent services (default: the scenario's)")
     p.add_argument("--speed", type=float, default=10.0, help="real-time speed factor (default 10)")
     p.add_argument("--out", type=Path, help="write here instead of to stdout")
+
+    p = sub.add_parser(
+        "experiment",
+        help="a sweep over scenario values, every run a multi-process fleet",
+        description="Run a sweep file (sim/sweeps/*.toml): a base scenario and a grid or list "
+        "of --set overrides, every run through `flotilla launch` with its own ports and fleet "
+        "prefix. Write results.csv (bytes per packet and per second per link, round latency, "
+        "solve time, path-error RMS, consensus spread, missed deadlines, packets lost), PNG "
+        "plots and report.md.",
+    )
+    p.add_argument("sweep", help="a shipped sweep (loss, delay, rate, scale, ...) or a TOML file")
+    p.add_argument("--out", type=Path, help="folder for the runs and results (default runs/NAME)")
+    p.add_argument("--jobs", type=int, default=1, help="runs at a time (default 1)")
 
     p = sub.add_parser(
         "bench", help="benchmarks that print figures", description="Benchmarks that print figures."
@@ -378,7 +392,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
                             ]
                             for k in range(len(report.missed))
                         ]
-                        for field in ("solve_ms", "compute_ms")
+                        for field in ("solve_ms", "compute_ms", "barrier_ms", "bytes_sent")
                     },
                 }
             )
@@ -462,7 +476,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
     return launch(
         scn,
         _cli_args(args, steps * scn.horizon.dt),
-        {"plant": ["--out", str(out)]},
+        {"plant": ["--out", str(out), *(["--report", str(args.report)] if args.report else [])]},
         logger=logger or None,
     )
 
@@ -689,6 +703,12 @@ def cmd_compose(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from sim.experiment import main as run_experiment
+
+    return run_experiment(args.sweep, args.out, args.jobs)
+
+
 def cmd_bench_solve(args: argparse.Namespace) -> int:
     from sim.runner import simulate
 
@@ -740,6 +760,7 @@ def main(argv: list[str] | None = None) -> int:
         "compose": cmd_compose,
         "credentials": cmd_credentials,
         "logger": cmd_logger,
+        "experiment": cmd_experiment,
         "bench": {"solve": cmd_bench_solve, "rounds": cmd_bench_rounds, "logger": cmd_bench_logger},
     }
     handler = handlers[args.command]

@@ -1,0 +1,282 @@
+"""The figures of merit of one sweep run, and the sweep's results.csv, plots and report.md.
+
+Everything comes from what a run leaves behind: the plant's report.json (its step
+times, missed deadlines, and the agents' MetricsMsg per step: solve time, whole local
+step, barrier wait, bytes sent), timeseries.npz (path errors, s), summary.json, and the
+agents' drop counts in launch.log.
+"""
+
+from __future__ import annotations
+
+import ast
+import csv
+import json
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+
+from agents.formation import edges, neighbours, offsets
+from sim.experiment import RunResult, Sweep
+from sim.scenario import load
+
+# Columns after the swept keys, in order; report.md shows the ones in _TABLE.
+COLUMNS = [
+    "run",
+    "label",
+    "status",
+    "mode",
+    "speed",
+    "duration",
+    "vehicles",
+    "links",
+    "wall_s",
+    "attempts",
+    "step_wall_ms_median",
+    "solve_ms_median",
+    "solve_ms_p99",
+    "local_step_ms_median",
+    "round_ms_median",
+    "round_ms_p99",
+    "bytes_per_packet",
+    "bytes_per_s_per_link",
+    "packets_sent",
+    "packets_lost",
+    "missed_deadlines",
+    "fallbacks",
+    "path_error_rms",
+    "path_error_max_late",
+    "consensus_spread_max",
+    "drops",
+]
+_TABLE = [
+    ("path_error_rms", "path-error RMS t≥settle (m)", ".2e"),
+    ("path_error_max_late", "max path error t≥conv. (m)", ".2e"),
+    ("consensus_spread_max", "s-spread max t≥settle", ".1e"),
+    ("bytes_per_packet", "B/packet", ".0f"),
+    ("bytes_per_s_per_link", "B/s/link", ".1f"),
+    ("round_ms_median", "round ms median", ".2f"),
+    ("round_ms_p99", "round ms p99", ".2f"),
+    ("solve_ms_median", "solve ms median", ".3f"),
+    ("step_wall_ms_median", "step wall ms median", ".2f"),
+    ("packets_lost", "packets lost", "d"),
+    ("missed_deadlines", "missed deadlines", "d"),
+]
+_DROPPED = re.compile(r"agent (\d+): dropped (\{[^}]*\})")
+
+
+def _nan_stats(values: list[float]) -> tuple[float, float]:
+    a = np.asarray([v for v in values if v is not None], float)
+    if not a.size:
+        return math.nan, math.nan
+    return float(np.median(a)), float(np.percentile(a, 99))
+
+
+def agent_drops(log_text: str) -> dict[str, int]:
+    """Every agent's drop counts by reason, summed (each agent logs them as it ends)."""
+    total: dict[str, int] = {}
+    for m in _DROPPED.finditer(log_text):
+        try:
+            counts = ast.literal_eval(m.group(2))
+        except (ValueError, SyntaxError):
+            continue
+        for reason, n in counts.items():
+            total[reason] = total.get(reason, 0) + int(n)
+    return total
+
+
+def measure(sweep: Sweep, res: RunResult) -> dict:
+    """One results.csv row; NaN where a failed run left nothing to measure."""
+    spec, folder = res.spec, res.folder
+    scn = load(sweep.scenario, spec.overrides)
+    es = edges(scn.graph, offsets(scn.formation))
+    degree = [len(nb) for nb in neighbours(scn.vehicles, es)]
+    row: dict = {**spec.values}
+    row.update(
+        run=spec.index,
+        label=spec.label,
+        status=res.status,
+        mode=spec.mode,
+        speed=spec.speed if spec.mode == "realtime" else "",
+        duration=spec.duration,
+        vehicles=scn.vehicles,
+        links=2 * len(es),
+        wall_s=round(res.wall_s, 2),
+        attempts=res.attempts,
+    )
+    for c in COLUMNS:
+        row.setdefault(c, math.nan)
+    log_text = (folder / "launch.log").read_text(errors="replace")
+    drops = agent_drops(log_text)
+    row["drops"] = ";".join(f"{k}={v}" for k, v in sorted(drops.items()))
+    # A packet that missed its round: the barrier's timeouts, and in lockstep the
+    # emulated losses (which free the round at once instead of timing out).
+    lost = drops.get("lost", 0) + (drops.get("emulated-loss", 0) if spec.mode == "lockstep" else 0)
+    row["packets_lost"] = lost
+    try:
+        rep = json.loads((folder / "report.json").read_text())
+        ts = np.load(folder / "timeseries.npz")
+        summary = json.loads((folder / "summary.json").read_text())
+    except (OSError, ValueError):
+        return row
+    rounds0 = max(1, scn.admm.K_init)
+    steps = len(rep["missed"])
+    # Step 0 holds the K_init rounds of the initialisation: per-step figures skip it.
+    late = [(k, i) for k in range(1, steps) for i in range(scn.vehicles)]
+    row["step_wall_ms_median"] = _nan_stats(rep["step_ms"][1:])[0]
+    solve = [rep["solve_ms"][k][i] for k, i in late]
+    row["solve_ms_median"], row["solve_ms_p99"] = _nan_stats(solve)
+    row["local_step_ms_median"] = _nan_stats([rep["compute_ms"][k][i] for k, i in late])[0]
+    row["round_ms_median"], row["round_ms_p99"] = _nan_stats(
+        [rep["barrier_ms"][k][i] for k, i in late]
+    )
+    sent = [
+        (k, rep["bytes_sent"][k][i], degree[i] * (rounds0 if k == 0 else 1))
+        for k in range(steps)
+        for i in range(scn.vehicles)
+        if rep["bytes_sent"][k][i] is not None
+    ]
+    nbytes = sum(b for _, b, _ in sent)
+    packets = sum(p for _, _, p in sent)
+    row["packets_sent"] = packets
+    row["bytes_per_packet"] = nbytes / packets if packets else math.nan
+    # The steady rate, without step 0's burst of K_init rounds; per simulated second (on
+    # the wire a real-time run at speed X moves X times as many per wall second).
+    steady = sum(b for k, b, _ in sent if k > 0)
+    if steps > 1:
+        row["bytes_per_s_per_link"] = steady / (2 * len(es)) / ((steps - 1) * scn.horizon.dt)
+    row["missed_deadlines"] = sum(len(m) for m in rep["missed"])
+    row["fallbacks"] = summary["fleet"]["fallbacks"]
+    t, err, s = ts["t"], ts["path_error"], ts["s"]
+    settled, conv = t >= sweep.settle, t >= sweep.converge_after
+    if settled.any():
+        row["path_error_rms"] = float(np.sqrt(np.mean(err[settled] ** 2)))
+        row["consensus_spread_max"] = float((s.max(1) - s.min(1))[settled].max())
+    if conv.any():
+        row["path_error_max_late"] = float(err[conv].max())
+    return row
+
+
+def _fmt(v: object, spec: str) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "—"
+    if spec == "d":
+        return str(int(v))  # type: ignore[call-overload]
+    return format(v, spec)
+
+
+def markdown_table(sweep: Sweep, rows: list[dict]) -> str:
+    head = ["run", *sweep.keys, "status", *(title for _, title, _ in _TABLE)]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [str(r["run"]), *(str(r.get(k, "")) for k in sweep.keys)]
+        cells.append("ok" if r["status"] == 0 else f"exit {r['status']}")
+        cells += [_fmt(r.get(k), spec) for k, _, spec in _TABLE]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def write_csv(sweep: Sweep, rows: list[dict], path: Path) -> None:
+    cols = [*(k for k in sweep.keys if k not in COLUMNS), *COLUMNS]
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _slug(key: str) -> str:
+    return re.sub(r"[^A-Za-z0-9]+", "_", key).strip("_")
+
+
+def plots(sweep: Sweep, rows: list[dict], out: Path) -> list[Path]:
+    """Per swept key: path error against it, and bytes against it. The x axis is
+    categorical (the values as given), so that strings and `rate = 0` (no limit) plot."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    for key in sweep.keys:
+        xs = list(dict.fromkeys(str(r.get(key)) for r in rows))
+        if len(xs) < 2 and len(sweep.keys) > 1:
+            continue
+        at = {x: k for k, x in enumerate(xs)}
+        others = [k for k in sweep.keys if k != key]
+        groups: dict[str, list[dict]] = {}
+        for r in rows:
+            groups.setdefault(", ".join(f"{k}={r.get(k)}" for k in others), []).append(r)
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for name, rs in groups.items():
+            x = [at[str(r.get(key))] for r in rs]
+            for col, style in (("path_error_rms", "o-"), ("path_error_max_late", "s--")):
+                label = f"{'RMS t≥settle' if col == 'path_error_rms' else 'max t≥conv.'} {name}"
+                ax.plot(x, [r[col] for r in rs], style, label=label.strip())
+        ax.set_xticks(range(len(xs)), xs)
+        ax.set_xlabel(key)
+        ax.set_ylabel("path error (m)")
+        ax.set_yscale("log")
+        ax.set_title(f"{sweep.name}: path error against {key}")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        path = out / f"error_vs_{_slug(key)}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(8, 3.5))
+        labels = [r["label"] for r in rows]
+        a1.bar(range(len(rows)), [r["bytes_per_packet"] for r in rows])
+        a1.set_ylabel("bytes per ADMM packet")
+        a2.bar(range(len(rows)), [r["bytes_per_s_per_link"] for r in rows])
+        a2.set_ylabel("bytes per simulated s per link")
+        for a in (a1, a2):
+            a.set_xticks(range(len(rows)), labels, rotation=30, ha="right", fontsize=7)
+            a.grid(True, axis="y", alpha=0.3)
+        fig.suptitle(f"{sweep.name}: bytes against {key}")
+        fig.tight_layout()
+        path = out / f"bytes_vs_{_slug(key)}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def report_md(sweep: Sweep, rows: list[dict], figures: list[Path]) -> str:
+    mode = sweep.mode + (f" at speed {sweep.speed:g}" if sweep.mode == "realtime" else "")
+    common = ", ".join(f"`{s}`" for s in sweep.common) or "none"
+    lines = [
+        f"# Sweep `{sweep.name}`",
+        "",
+        f"Base scenario `{sweep.scenario}`, {mode}, {sweep.duration:g} s simulated per run, "
+        f"every run a multi-process fleet over Zenoh (`flotilla launch`). Common overrides: "
+        f"{common}. Swept: {', '.join(f'`{k}`' for k in sweep.keys)}.",
+        "",
+        markdown_table(sweep, rows),
+        "",
+        f"- Path-error RMS over every vehicle for t ≥ {sweep.settle:g} s; the max path error "
+        f"for t ≥ {sweep.converge_after:g} s; s-spread = max_i s_i − min_i s_i for t ≥ "
+        f"{sweep.settle:g} s.",
+        "- B/packet: bytes the agents sent over ADMM, per packet; B/s/link: per directed "
+        "link and simulated second after step 0 (a real-time run at speed X puts X times as "
+        "many on the wire per wall second).",
+        "- Round: an agent's wait at the neighbour barrier per step; solve: its local solve; "
+        "step wall: the plant's period. Step 0 (the initialisation rounds) is left out.",
+        "- Packets lost: packets that missed their round (barrier timeouts, and emulated "
+        "losses in lockstep). Missed deadlines: commands the plant did not have in time.",
+        "",
+    ]
+    lines += [f"![{p.stem}]({p.name})" for p in figures]
+    failed = [r for r in rows if r["status"] != 0]
+    if failed:
+        lines += ["", "Failed runs: " + ", ".join(f"{r['run']} ({r['label']})" for r in failed)]
+    return "\n".join(lines) + "\n"
+
+
+def write_all(sweep: Sweep, rows: list[dict], out: Path) -> list[Path]:
+    write_csv(sweep, rows, out / "results.csv")
+    figs = plots(sweep, rows, out)
+    (out / "report.md").write_text(report_md(sweep, rows, figs))
+    return [out / "results.csv", *figs, out / "report.md"]
