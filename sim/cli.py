@@ -252,6 +252,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=1, help="runs at a time (default 1)")
 
     p = sub.add_parser(
+        "netns",
+        help="a lockstep run with every process in its own network namespace (root)",
+        description="Put a Zenoh router, the plant and every agent each in its own Linux "
+        "network namespace, joined by veth pairs to a bridge in the router's, with a tbf rate "
+        "limit on every agent's link; run the scenario across them in lockstep, in client mode "
+        "through the router; delete the namespaces at the end. Needs root and iproute2.",
+    )
+    _scenario_args(p)
+    p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    p.add_argument("--out", type=Path, help="folder for the run's files (default runs/NAME-netns)")
+    p.add_argument("--rate", default="1mbit", help="tbf rate of each agent's link (default 1mbit)")
+    p.add_argument("--tag", help="namespaces are named fl-TAG-HOST (default: the process id)")
+
+    p = sub.add_parser(
         "bench", help="benchmarks that print figures", description="Benchmarks that print figures."
     )
     bsub = p.add_subparsers(dest="bench", required=True, metavar="BENCH")
@@ -703,6 +717,29 @@ def cmd_compose(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_netns(args: argparse.Namespace) -> int:
+    import os
+
+    from sim import netns
+
+    scn = load(args.scenario, args.overrides)
+    steps = _steps(scn, args.duration)
+    out = args.out or Path("runs") / f"{scn.run.name}-netns"
+    try:
+        return netns.run(
+            args.scenario,
+            args.overrides,
+            scn.vehicles,
+            steps * scn.horizon.dt,
+            out,
+            args.tag or str(os.getpid()),
+            args.rate,
+        )
+    except netns.NetnsError as e:
+        print(f"flotilla: error: {e}", file=sys.stderr)
+        return 2
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     from sim.experiment import main as run_experiment
 
@@ -761,6 +798,7 @@ def main(argv: list[str] | None = None) -> int:
         "credentials": cmd_credentials,
         "logger": cmd_logger,
         "experiment": cmd_experiment,
+        "netns": cmd_netns,
         "bench": {"solve": cmd_bench_solve, "rounds": cmd_bench_rounds, "logger": cmd_bench_logger},
     }
     handler = handlers[args.command]

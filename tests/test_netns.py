@@ -1,0 +1,74 @@
+"""A fleet spread over network namespaces reproduces the loopback run.
+
+Needs root and iproute2 (`ip netns`, `tc`), which CI has; where they are missing the
+test fails and says what is missing, rather than passing without having run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim import netns
+from sim.inprocess import run_shells
+from sim.scenario import load
+
+CLI = [sys.executable, "-m", "sim.cli"]
+
+
+@pytest.fixture
+def tag() -> str:
+    """A namespace prefix of this test's own; whatever is left of it is deleted."""
+    problems = netns.missing_facilities()
+    assert not problems, "the namespace test cannot run here: it needs " + "; ".join(problems)
+    t = f"t{os.getpid()}"
+    yield t
+    mine = [n for n in netns.existing() if n.startswith(f"fl-{t}-")]
+    for n in mine:
+        subprocess.run(["ip", "netns", "del", n], capture_output=True)
+    assert not mine, f"namespaces left behind: {mine}"
+
+
+def test_a_fleet_across_namespaces_matches_the_loopback_run(tmp_path: Path, tag: str) -> None:
+    out = tmp_path / "ns"
+    res = subprocess.run(
+        [*CLI, "netns", "marine", "--duration", "40", "--out", str(out), "--tag", tag],
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert "run complete" in res.stdout
+    stats = json.loads((out / "netns.json").read_text())["links"]
+    # Every process's traffic crossed its own veth to the router, both ways.
+    assert set(stats) == {"plant", *(f"agent{i}" for i in range(6))}
+    for name, st in stats.items():
+        assert st["rx_bytes"] > 10_000 and st["tx_bytes"] > 10_000, (name, st)
+    assert all("tbf_drops" in stats[f"agent{i}"] for i in range(6))
+    router_log = (out / "logs" / "router.log").read_text()
+    assert f"listening on tcp/{netns.SUBNET}.1:{netns.ROUTER_PORT}" in router_log
+    ref = tmp_path / "ref"
+    run_shells(load("marine"), 40, ref)
+    q_ns = np.load(out / "timeseries.npz")["q"]
+    q_ref = np.load(ref / "timeseries.npz")["q"]
+    assert q_ns.shape == q_ref.shape == (40 * 20, 6, 2)
+    assert np.abs(q_ns - q_ref).max() <= 1e-9
+
+
+def test_the_namespaces_go_when_the_set_up_fails(tmp_path: Path, tag: str) -> None:
+    res = subprocess.run(
+        [*CLI, "netns", "marine", "--duration", "5", "--out", str(tmp_path), "--tag", tag,
+         "--rate", "fast"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )  # fmt: skip
+    assert res.returncode == 2
+    assert "flotilla: error:" in res.stderr and "tbf rate fast" in res.stderr, res.stderr
+    assert not [n for n in netns.existing() if n.startswith(f"fl-{tag}-")]
