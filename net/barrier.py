@@ -5,6 +5,10 @@ packets from zenoh's threads at any time; the control thread `wait`s for one tag
 time, in increasing order. What arrives early is kept for its tag; what arrives for a
 tag that has been waited for already is stale. A neighbour missing at the timeout is a
 lost packet: relaxed ADMM then leaves that neighbour's z as it was.
+
+A neighbour declared dead is no longer waited for (`expect`), between two waits, so
+that every tag is waited for with one set of neighbours; its packets are still kept
+if it turns out to be alive after all, and `heard` says who sent one.
 """
 
 import threading
@@ -35,6 +39,21 @@ class NeighbourBarrier(Generic[P]):
         self._cond = threading.Condition()
         self._pending: dict[Tag, dict[int, P]] = {}
         self._done: Tag | None = None  # the last tag waited for
+        self._expected = self.neighbours  # those a wait waits for
+        self._heard: set[int] = set()  # unexpected neighbours that sent something
+
+    def expect(self, members: set[int] | frozenset[int]) -> None:
+        """Wait only for `members` (neighbours) from the next wait on."""
+        if not members <= self.neighbours:
+            raise ValueError(f"{sorted(members - self.neighbours)} are not neighbours")
+        with self._cond:
+            self._expected = frozenset(members)
+            self._heard -= members
+
+    def heard(self) -> set[int]:
+        """Neighbours not expected that sent a packet since they stopped being expected."""
+        with self._cond:
+            return set(self._heard)
 
     def offer(self, sender: int, step: int, round: int, payload: P) -> bool:
         """Hand in a received packet; returns whether it was kept."""
@@ -50,6 +69,8 @@ class NeighbourBarrier(Generic[P]):
                 reason, detail = "overflow", f"{tag} from {sender}: {len(self._pending)} pending"
             else:
                 self._pending.setdefault(tag, {})[sender] = payload
+                if sender not in self._expected:
+                    self._heard.add(sender)
                 self._cond.notify_all()
                 return True
         self.drops.count(reason, detail)
@@ -66,7 +87,8 @@ class NeighbourBarrier(Generic[P]):
             skipped = [(t, s) for t in sorted(self._pending) if t < tag for s in self._pending[t]]
             for t, _ in skipped:
                 self._pending.pop(t, None)
-            while len(self._pending.get(tag, {})) < len(self.neighbours):
+            expected = self._expected
+            while not expected <= self._pending.get(tag, {}).keys():
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     break
@@ -75,6 +97,6 @@ class NeighbourBarrier(Generic[P]):
             self._done = tag
         for t, sender in skipped:
             self.drops.count("stale", f"{t} from {sender}, never waited for")
-        for sender in sorted(self.neighbours - got.keys()):
+        for sender in sorted(expected - got.keys()):
             self.drops.count("lost", f"nothing from {sender} for {tag}")
         return got

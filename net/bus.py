@@ -21,6 +21,8 @@ _log = logging.getLogger(LOGGER_NAME)
 
 Callback = Callable[[str, bytes], None]
 AliveCallback = Callable[[str, bool], None]
+# Answers a query on the queryable's key: the reply's payload, or None for no reply.
+QueryHandler = Callable[[str], bytes | None]
 
 
 class Subscription(Protocol):
@@ -46,6 +48,14 @@ class Bus(Protocol):
     def watch_alive(self, key_expr: str, on_change: AliveCallback) -> Subscription:
         """`on_change(key, alive)` for tokens in `key_expr`, starting with those that are
         already alive."""
+        ...
+
+    def declare_queryable(self, key: str, handler: QueryHandler) -> Subscription:
+        """Answer queries on `key` with `handler(key)` (no reply when it returns None)."""
+        ...
+
+    def get(self, key_expr: str, timeout: float) -> list[tuple[str, bytes]]:
+        """Query `key_expr`; the (key, payload) replies that came within `timeout` s."""
         ...
 
     def close(self) -> None: ...
@@ -75,6 +85,7 @@ class MemoryHub:
         self._alive_lock = threading.RLock()
         self._watchers: dict[int, tuple[str, AliveCallback]] = {}
         self._tokens: Counter[str] = Counter()
+        self._queryables: dict[int, tuple[str, QueryHandler]] = {}
 
     def publish(self, key: str, payload: bytes) -> None:
         keyexpr.validate(key, wildcards=False)
@@ -130,6 +141,25 @@ class MemoryHub:
         with self._alive_lock:
             del self._watchers[wid]
 
+    def declare_queryable(self, key: str, handler: QueryHandler) -> _Handle:
+        keyexpr.validate(key, wildcards=False)
+        qid = next(self._ids)
+        with self._lock:
+            self._queryables[qid] = (key, handler)
+        return _Handle(lambda: self._remove_queryable(qid))
+
+    def _remove_queryable(self, qid: int) -> None:
+        with self._lock:
+            del self._queryables[qid]
+
+    def get(self, key_expr: str) -> list[tuple[str, bytes]]:
+        keyexpr.validate(key_expr, wildcards=True)
+        with self._lock:
+            targets = [(k, h) for k, h in self._queryables.values() if keyexpr.matches(key_expr, k)]
+        # Answered at once, in the caller's thread: nothing in memory can time out.
+        replies = [(k, h(k)) for k, h in targets]
+        return [(k, bytes(p)) for k, p in replies if p is not None]
+
 
 class MemoryBus:
     """One participant on a MemoryHub, like one Zenoh session.
@@ -160,6 +190,14 @@ class MemoryBus:
 
     def watch_alive(self, key_expr: str, on_change: AliveCallback) -> Subscription:
         return self._own(self.hub.watch_alive(key_expr, on_change))
+
+    def declare_queryable(self, key: str, handler: QueryHandler) -> Subscription:
+        return self._own(self.hub.declare_queryable(key, handler))
+
+    def get(self, key_expr: str, timeout: float) -> list[tuple[str, bytes]]:
+        if self._closed:
+            raise RuntimeError("bus is closed")
+        return self.hub.get(key_expr)
 
     def _own(self, handle: _Handle) -> _Handle:
         with self._lock:
@@ -250,7 +288,29 @@ class ZenohBus:
         subscriber = self._session.liveliness().declare_subscriber(key_expr, deliver, history=True)
         return self._keep(subscriber)
 
-    def _keep(self, declared: zenoh.Subscriber | zenoh.LivelinessToken) -> _Handle:
+    def declare_queryable(self, key: str, handler: QueryHandler) -> Subscription:
+        def answer(query: zenoh.Query) -> None:
+            try:
+                payload = handler(key)
+                if payload is not None:
+                    query.reply(key, payload)
+            except Exception:
+                _log.exception("queryable on %s failed", key)
+            finally:
+                query.drop()  # the final reply: the querier need not wait for its timeout
+
+        return self._keep(self._session.declare_queryable(key, answer))
+
+    def get(self, key_expr: str, timeout: float) -> list[tuple[str, bytes]]:
+        out = []
+        for reply in self._session.get(key_expr, timeout=timeout):
+            if reply.ok is not None:
+                out.append((str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
+        return out
+
+    def _keep(
+        self, declared: zenoh.Subscriber | zenoh.LivelinessToken | zenoh.Queryable
+    ) -> _Handle:
         with self._lock:
             hid = next(self._ids)
             self._declared[hid] = declared

@@ -16,7 +16,15 @@ import numpy as np
 
 from net import keys
 from net.drops import DropCounter
-from net.messages import SCHEMA_VERSION, AdmmMsg, CmdMsg, Message, MetricsMsg, StateMsg
+from net.messages import (
+    SCHEMA_VERSION,
+    AdmmMsg,
+    CmdMsg,
+    Message,
+    MetricsMsg,
+    StateMsg,
+    StatusMsg,
+)
 from net.rejected import Rejected
 
 __all__ = ["Decoder", "Rejected", "encode", "receive"]
@@ -105,14 +113,23 @@ _METRICS = _Schema(
     ),
     ("sender",),
 )
-_BY_CLASS = {s.cls: s for s in (_STATE, _ADMM, _CMD, _METRICS)}
-# A plan for the logger is the same spline the plant gets as a command.
+_STATUS = _Schema(
+    StatusMsg,
+    "status",
+    (_Field("step", "k", int), _Field("vehicle", "i", int), _Field("holding", "h", bool)),
+    ("vehicle",),
+)
+_BY_CLASS = {s.cls: s for s in (_STATE, _ADMM, _CMD, _METRICS, _STATUS)}
+# A plan for the logger is the same spline the plant gets as a command, and so is the
+# last plan an agent hands to a neighbour that rejoins.
 _BY_KIND = {
     keys.Kind.STATE: _STATE,
     keys.Kind.ADMM: _ADMM,
     keys.Kind.CMD: _CMD,
     keys.Kind.PLAN: _CMD,
     keys.Kind.METRICS: _METRICS,
+    keys.Kind.SPLINE: _CMD,
+    keys.Kind.STATUS: _STATUS,
 }
 _TO_WIRE: dict[type, Callable[[object], object]] = {
     int: operator.index,  # refuses floats instead of truncating them

@@ -28,6 +28,8 @@ class Kind(StrEnum):
     PLAN = "plan"  # agent i → logger
     METRICS = "metrics"  # agent i → logger
     ALIVE = "alive"  # liveliness token of a role's process i
+    SPLINE = "spline"  # agent i's queryable: its last plan, for a neighbour that rejoins
+    STATUS = "status"  # plant → logger: vehicle i holds (its agent is gone), or no longer
 
 
 # How many ids follow the kind chunk in a key.
@@ -38,6 +40,8 @@ _ARITY = {
     Kind.PLAN: 1,
     Kind.METRICS: 1,
     Kind.ALIVE: 1,
+    Kind.SPLINE: 1,
+    Kind.STATUS: 1,
 }
 
 
@@ -95,6 +99,14 @@ def plan(fleet: str, i: int) -> str:
 
 def metrics(fleet: str, i: int) -> str:
     return f"{prefix(fleet)}/{Kind.METRICS}/{_id(i)}"
+
+
+def spline(fleet: str, i: int) -> str:
+    return f"{prefix(fleet)}/{Kind.SPLINE}/{_id(i)}"
+
+
+def status(fleet: str, i: int) -> str:
+    return f"{prefix(fleet)}/{Kind.STATUS}/{_id(i)}"
 
 
 def every(fleet: str, kind: Kind) -> str:

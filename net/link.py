@@ -58,6 +58,13 @@ class LinkConfig:
     rate: float = math.inf  # bytes per simulated second
     queue: int = 64  # packets that may wait for the rate limiter; more are dropped
     reorder: bool = False  # whether jitter may let a packet overtake an earlier one
+    # The window of simulated time [after, until) in which these conditions hold; outside
+    # it the link is perfect (an outage of 30 s, say).
+    after: float = 0.0
+    until: float = math.inf
+
+    def active_at(self, t: float) -> bool:
+        return self.after <= t < self.until
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.loss <= 1.0:
@@ -72,6 +79,10 @@ class LinkConfig:
             raise ValueError(f"rate must be positive (inf: unlimited), got {self.rate!r}")
         if isinstance(self.queue, bool) or not isinstance(self.queue, int) or self.queue < 0:
             raise ValueError(f"queue must be a non-negative int, got {self.queue!r}")
+        if not (math.isfinite(self.after) and self.after >= 0 and self.until > self.after):
+            raise ValueError(
+                f"window [{self.after!r}, {self.until!r}) must be non-empty, from 0 on"
+            )
 
 
 def link_seed(seed: int, sender: int, receiver: int) -> int:
@@ -92,7 +103,9 @@ def _draw(cfg: LinkConfig, rng: random.Random) -> tuple[bool, float]:
     return lost, max(propagation, 0.0)
 
 
-def lockstep_fate(cfg: LinkConfig, rng: random.Random, payload: bytes, deadline: float) -> bool:
+def lockstep_fate(
+    cfg: LinkConfig, rng: random.Random, payload: bytes, deadline: float, t: float = 0.0
+) -> bool:
     """Whether a packet sent at the start of a lockstep round arrives within `deadline`
     simulated seconds, the round's budget; a packet that would arrive later misses its
     round and counts as lost.
@@ -102,7 +115,10 @@ def lockstep_fate(cfg: LinkConfig, rng: random.Random, payload: bytes, deadline:
     latency is `size / rate` plus propagation (delay and jitter); an arrival exactly at
     the deadline makes it. Draws from `rng` as `Link.admit` does, so that a run replayed
     in lockstep with the same generator (see `link_seed`) loses the same packets.
+    Outside the link's window (at simulated time `t`) the packet arrives, with no draw.
     """
+    if not cfg.active_at(t):
+        return True
     lost, propagation = _draw(cfg, rng)
     return not lost and len(payload) / cfg.rate + propagation <= deadline
 
@@ -133,11 +149,16 @@ class Link:
         self._waiting: deque[float] = deque()  # wall start times of packets not yet sent
         self._last_due = -math.inf
 
-    def admit(self, payload: bytes, now: float | None = None) -> float | None:
+    def admit(self, payload: bytes, now: float | None = None, t: float = 0.0) -> float | None:
         """Decide this packet's fate: None if it is dropped (counted as 'emulated-loss' or
-        'emulated-queue'), else the wall-clock time at which it is to be delivered."""
+        'emulated-queue'), else the wall-clock time at which it is to be delivered. At
+        simulated time `t` outside the link's window it is delivered at once, no draw."""
         now = self._clock() if now is None else now
         cfg = self.cfg
+        if not cfg.active_at(t):
+            with self._lock:
+                self.offered += 1
+                return max(now, self._last_due) if not cfg.reorder else now
         with self._lock:
             self.offered += 1
             lost, propagation = _draw(cfg, self._rng)
@@ -219,7 +240,8 @@ class LinkEmulator:
             entry = self._entries[pair] = _Entry(link)
         return entry
 
-    def offer(self, sender: int, receiver: int, key: str, payload: bytes) -> None:
+    def offer(self, sender: int, receiver: int, key: str, payload: bytes, t: float = 0.0) -> None:
+        """Hand in a packet that arrived at simulated time `t` (for the links' windows)."""
         pair = (sender, receiver)
         with self._cond:
             entry = self._entry(pair)
@@ -229,7 +251,7 @@ class LinkEmulator:
                 entry.closed += 1
             else:
                 now = self._clock()
-                due = entry.link.admit(payload, now)
+                due = entry.link.admit(payload, now, t)
                 if due is None:
                     return
                 if due > now or entry.pending or entry.in_flight:

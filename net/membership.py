@@ -22,6 +22,9 @@ class Membership:
         self.drops = drops or DropCounter()
         self._cond = threading.Condition()
         self._alive: set[str] = set()
+        # Bumped on every change: a control loop compares one int per step and looks
+        # closer only when something changed.
+        self.version = 0
         # Last: with history, the in-memory bus reports existing tokens right here.
         self._watch = bus.watch_alive(f"{prefix}/{keys.Kind.ALIVE}/**", self._on_change)
 
@@ -37,6 +40,7 @@ class Membership:
                 self._alive.add(name)
             else:
                 self._alive.discard(name)
+            self.version += 1
             self._cond.notify_all()
 
     def alive(self) -> set[str]:

@@ -67,4 +67,14 @@ class MetricsMsg:
     dropped: int
 
 
-Message = StateMsg | AdmmMsg | CmdMsg | MetricsMsg
+@dataclass(frozen=True, eq=False)
+class StatusMsg:
+    """Vehicle `vehicle` at step `step`: holding (its agent is gone, so its autopilot
+    flies the last plan to its end and then a safe manoeuvre), or no longer."""
+
+    step: int
+    vehicle: int
+    holding: bool
+
+
+Message = StateMsg | AdmmMsg | CmdMsg | MetricsMsg | StatusMsg
