@@ -95,10 +95,13 @@ class AgentCore:
         self._lbx = np.full(L.n_x, -np.inf)
         self._ubx = np.full(L.n_x, np.inf)
 
-    def start(self, x0: np.ndarray, s_init: float = 0.0) -> Memory:
+    def start(self, x0: np.ndarray, s_init: float = 0.0, S: np.ndarray | None = None) -> Memory:
         """Initial guess before the K_init rounds: the vehicle's own motion, s moving at
-        U_d, and z at the consensus value ρ s (so the first rounds are not pulled to 0)."""
-        S = s_init + self.cfg.cost.U_d * self.problem.s_nodes
+        U_d, and z at the consensus value ρ s (so the first rounds are not pulled to 0).
+        An agent that rejoins a running fleet starts from a neighbour's s spline `S`
+        instead (see `catch_up`)."""
+        if S is None:
+            S = s_init + self.cfg.cost.U_d * self.problem.s_nodes
         rho = self.cfg.admm.rho
         return Memory(
             Y=self.flat.initial_guess(x0),
@@ -107,6 +110,30 @@ class AgentCore:
             lam_g=np.zeros(self.problem.n_g),
             frame=self.flat.frame(x0),
         )
+
+    def catch_up(self, S: np.ndarray, steps: int) -> np.ndarray:
+        """A neighbour's s spline of `steps` steps ago, moved onto the current horizon
+        with the warm start's shift map."""
+        for _ in range(max(0, steps)):
+            S = self.shift @ S
+        return S
+
+    def skip(self, mem: Memory, steps: int) -> Memory:
+        """Move the memory on by `steps` steps that were never planned (real time acts on
+        the newest state, so a late agent skips some), so that the next advance lands on
+        the current horizon instead of lagging behind it."""
+        Y, S, z = mem.Y, mem.S, mem.z
+        for _ in range(steps):
+            Y, S = self.shift_y @ Y, self.shift @ S
+            z = {j: self.shift @ v for j, v in z.items()}
+        return replace(mem, Y=Y, S=S, z=z)
+
+    def with_neighbours(self, mem: Memory, active: set[int]) -> Memory:
+        """The memory for the graph minus the neighbours not in `active` (declared dead):
+        their z is forgotten; one that is back starts again at the consensus value ρ s."""
+        rho = self.cfg.admm.rho
+        z = {j: mem.z[j] if j in mem.z else rho * mem.S for j in self.neighbours if j in active}
+        return replace(mem, z=z)
 
     def plan(self, mem: Memory, x: np.ndarray, t: float, step: int, advance: bool) -> StepOut:
         """One local step (25). With `advance` the horizon has moved by ΔT since the
@@ -126,7 +153,7 @@ class AgentCore:
         C = P + np.einsum("kab,b->ka", R, self.offset)
         C[0] -= frame.origin
         Rf = rotation(frame.theta)
-        d = len(self.neighbours)
+        d = len(z)  # the live neighbours (see with_neighbours)
         # −zᵀs + (ρ/2) d ‖s‖² with s = σ + s0: the linear term in σ is −(z − ρ d s0)ᵀσ.
         zsum = sum(z.values(), np.zeros(L.n)) - self.cfg.admm.rho * d * s0
         # √(Rᵀ Q R) = Rᵀ √Q R: the square root is taken once, at start-up.
@@ -161,7 +188,7 @@ class AgentCore:
             fallbacks = mem.fallbacks + 1
 
         rho = self.cfg.admm.rho
-        outbox = {j: packet(S, z[j], rho) for j in self.neighbours}
+        outbox = {j: packet(S, z[j], rho) for j in z}
         memory = Memory(Y, S, z, lam_g, frame, plan, fallbacks)
         return StepOut(memory, plan, outbox, solve_ms, not ok, res.iterations, res.status)
 

@@ -3,6 +3,11 @@
 Per step k (DESIGN §1): wait for x_i(t_k) from the plant, solve (25), publish cmd_i(k)
 at once, send w_i→j to every neighbour, wait at the neighbour barrier, relax z (29).
 The shell does not know whether its bus is in memory or Zenoh.
+
+Faults (docs/design.md): a neighbour that dies or falls silent is dropped from the
+barrier and from ADMM at the next step boundary, and taken back when it returns; an
+agent that starts while the fleet runs catches up from a neighbour's last plan; in
+real time a plant that goes away is waited for.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from agents.core import AgentCore, Plan
 from agents.flat import Frame
 from agents.formation import edges, neighbours, offsets
 from agents.paths import make_path
+from agents.roster import Roster, warn_if_split
 from net import keys
 from net.barrier import NeighbourBarrier
 from net.bus import Bus
@@ -62,6 +68,8 @@ class AgentTiming:
     barrier_timeout: float  # s of wall clock per ADMM round
     startup_timeout: float  # s to wait for the plant and the neighbours
     time_scale: float = 1.0  # wall seconds per simulated second (real time)
+    plant_timeout: float = 0.0  # s to wait for a plant that went away (real time; 0: none)
+    silent_rounds: int = 20  # missed rounds in a row after which a neighbour is dead
 
 
 @dataclass(frozen=True)
@@ -71,6 +79,7 @@ class LinkEmulation:
     links: Callable[[int, int], LinkConfig]
     seed: int
     round_budget: float  # simulated s a lockstep packet may take to count
+    dt: float = 1.0  # simulated s per step, for the links' windows
 
 
 class Inbox:
@@ -80,6 +89,21 @@ class Inbox:
         self._cond = threading.Condition()
         self._state: StateMsg | None = None
         self.closed = False
+        self._deadline: float | None = None  # while the plant is away, for how long
+
+    def plant_gone(self, wait: float) -> None:
+        """The plant's token went: give up at once, or after `wait` s unless a new plant
+        publishes a state first."""
+        with self._cond:
+            if wait <= 0:
+                self.closed = True
+            else:
+                self._deadline = time.monotonic() + wait
+            self._cond.notify_all()
+
+    def plant_back(self) -> None:
+        with self._cond:
+            self._deadline = None
 
     def put(self, msg: StateMsg) -> None:
         with self._cond:
@@ -99,7 +123,11 @@ class Inbox:
             while not self.closed:
                 s = self._state
                 if s is not None and s.step > after and (newest or s.step == after + 1):
+                    self._deadline = None
                     return s
+                if self._deadline is not None and time.monotonic() >= self._deadline:
+                    self.closed = True
+                    break
                 self._cond.wait(0.5)
             return None
 
@@ -139,11 +167,14 @@ def run_agent(
         if msg := receive(decoder, drops, key, payload, current["step"]):
             inbox.put(msg)
 
+    def rx(key: str, payload: bytes) -> object:
+        return receive(decoder, drops, key, payload, 0)
+
     arrives = _lockstep_fate(agent, emulation) if emulation and not timing.realtime else None
 
     def on_admm(key: str, payload: bytes) -> None:
         if msg := receive(decoder, drops, key, payload, current["step"]):
-            if arrives is not None and not arrives(msg.sender, payload):
+            if arrives is not None and not arrives(msg.sender, msg.step, payload):
                 # Lost on the emulated link: the round need not wait for it.
                 drops.count("emulated-loss", f"{key}: lost or later than the round")
                 barrier.offer(msg.sender, msg.step, msg.round, None)
@@ -152,11 +183,19 @@ def run_agent(
 
     if emulation is not None and timing.realtime:
         emulator = LinkEmulator(emulation.links, emulation.seed, timing.time_scale, on_admm, drops)
-        on_admm = _behind(emulator, agent, drops)
+        on_admm = _behind(emulator, agent, drops, lambda: current["step"] * cfg.horizon.dt)
 
     def on_alive(key: str, alive: bool) -> None:
-        if key == keys.alive(fleet, "plant", 0) and not alive:
-            inbox.close()
+        if key != keys.alive(fleet, "plant", 0):
+            return
+        if alive:
+            inbox.plant_back()
+        else:
+            # Lockstep ends with the plant; real time keeps the plan and waits for a
+            # restarted plant (sim.plant_process resumes from its journal).
+            inbox.plant_gone(timing.plant_timeout if timing.realtime else 0.0)
+            if timing.realtime:
+                log.warning("agent %d: the plant has gone; waiting for it", agent)
 
     subs = [
         bus.subscribe(keys.state(fleet, agent), on_state),
@@ -170,6 +209,11 @@ def run_agent(
         log.error("agent %d: gave up waiting for %s", agent, ", ".join(missing))
         return 3
     plant_watch = bus.watch_alive(keys.alive(fleet, "plant", 0), on_alive)
+    # What a neighbour that rejoins starts from: the last plan, as it was sent.
+    latest: dict[str, bytes] = {}
+    spline = bus.declare_queryable(keys.spline(fleet, agent), lambda key: latest.get("plan"))
+    roster = Roster(members, "agent", nbrs, timing.silent_rounds)
+    graph = _Graph(members, cfg, agent)
     log.info("agent %d: ready, neighbours %s", agent, nbrs)
 
     rounds0 = max(1, cfg.admm.K_init)
@@ -179,7 +223,8 @@ def run_agent(
     cmd_key, plan_key = keys.cmd(fleet, agent), keys.plan(fleet, agent)
     metrics_key = keys.metrics(fleet, agent)
     while True:
-        msg = inbox.take(last, newest=timing.realtime)
+        # The first state may be of any step: an agent can join a running fleet.
+        msg = inbox.take(last, newest=timing.realtime or last < 0)
         if msg is None:
             if last < steps - 1:
                 log.error("agent %d: the plant went away at step %d of %d", agent, last + 1, steps)
@@ -189,11 +234,31 @@ def run_agent(
         if k >= steps:
             break
         current["step"] = k
+        change = roster.update(barrier.heard() if roster.inactive else ())
+        if change is not None:
+            for j in sorted(change.gone):
+                log.warning("agent %d: neighbour %d is gone; going on without it", agent, j)
+            for j in sorted(change.back):
+                log.info("agent %d: neighbour %d is back", agent, j)
+            barrier.expect(roster.active)
+        graph.check(roster.silent())
         if mem is None:
-            mem = core.start(x, s_init)
-        first = k == 0 or last < 0
+            S = None if k == 0 else _neighbour_spline(bus, core, fleet, roster.active, msg.t, rx)
+            if S is None and k > 0:
+                log.warning("agent %d: joined at step %d without a neighbour's plan", agent, k)
+            elif S is not None:
+                log.info("agent %d: rejoined at step %d from a neighbour's plan", agent, k)
+            mem = core.with_neighbours(core.start(x, s_init, S), roster.active)
+        else:
+            if k > last + 1:
+                mem = core.skip(mem, k - last - 1)
+            if change is not None:
+                mem = core.with_neighbours(mem, roster.active)
+        # K_init rounds at t = 0 only: an agent that joins later does one round a step,
+        # as its neighbours do, so the barrier tags agree.
+        first = last < 0
         solve_ms, compute_ms, barrier_ms, sent = 0.0, 0.0, 0.0, 0
-        rounds = rounds0 if first else 1
+        rounds = rounds0 if k == 0 else 1
         for r in range(rounds):
             with gate:
                 t0 = time.perf_counter()
@@ -204,12 +269,14 @@ def run_agent(
                 cmd = encode(plan_to_msg(out.plan, agent, core.problem.command_degree, h.T))
                 bus.publish(cmd_key, cmd)
                 bus.publish(plan_key, cmd)
+                latest["plan"] = cmd
             for j, w in out.outbox.items():
                 packet = encode(AdmmMsg(k, r, agent, j, w))
                 bus.publish(admm_keys[j], packet)
                 sent += len(packet)
             t0 = time.perf_counter()
             got = {j: w for j, w in barrier.wait(k, r).items() if w is not None}
+            roster.record(got)
             with gate:
                 t1 = time.perf_counter()
                 mem = core.absorb(out.memory, got)
@@ -231,7 +298,7 @@ def run_agent(
             ),
         )
         last = k
-    for s in (*subs, plant_watch):
+    for s in (*subs, plant_watch, spline):
         s.undeclare()
     members.close()
     token.undeclare()
@@ -240,8 +307,53 @@ def run_agent(
     return status
 
 
-def _behind(emulator: LinkEmulator, agent: int, drops: DropCounter) -> Callable[[str, bytes], None]:
-    """Real time: packets wait on the wall clock behind their emulated link."""
+class _Graph:
+    """Warns when the scenario's graph minus the agents known dead falls apart; looks
+    only when the membership has changed."""
+
+    def __init__(self, members: Membership, cfg: ControllerConfig, agent: int) -> None:
+        offs = offsets(cfg.formation)
+        self.members, self.agent = members, agent
+        self.n, self.edges = len(offs), edges(cfg.graph, offs)
+        self._version = -1
+        self._seen: set[int] = set()
+        self._gone: set[int] = set()
+
+    def check(self, silent: set[int]) -> None:
+        if self.members.version == self._version and silent <= self._gone:
+            return
+        self._version = self.members.version
+        alive = self.members.alive()
+        up = {i for i in range(self.n) if keys.member("agent", i) in alive}
+        self._seen |= up
+        gone = (self._seen - up) | silent
+        if gone != self._gone:
+            self._gone = gone
+            warn_if_split(log, f"agent {self.agent}", self.n, self.edges, gone)
+
+
+def _neighbour_spline(
+    bus: Bus,
+    core: AgentCore,
+    fleet: str,
+    live: set[int],
+    t: float,
+    rx: Callable[[str, bytes], object],
+) -> np.ndarray | None:
+    """The s spline of a live neighbour's last plan, moved onto the horizon at t."""
+    dt = core.cfg.horizon.dt
+    for j in sorted(live):
+        for key, payload in bus.get(keys.spline(fleet, j), timeout=2.0):
+            if isinstance(msg := rx(key, payload), CmdMsg):
+                return core.catch_up(msg.s, round((t - msg.t0) / dt))
+    return None
+
+
+def _behind(
+    emulator: LinkEmulator, agent: int, drops: DropCounter, now: Callable[[], float]
+) -> Callable[[str, bytes], None]:
+    """Real time: packets wait on the wall clock behind their emulated link; `now` is
+    the simulated time, for the links' windows."""
 
     def offer(key: str, payload: bytes) -> None:
         try:
@@ -249,21 +361,25 @@ def _behind(emulator: LinkEmulator, agent: int, drops: DropCounter) -> Callable[
         except Rejected as e:
             drops.count(e.reason, f"{key}: {e.detail}")
             return
-        emulator.offer(sender, agent, key, payload)
+        emulator.offer(sender, agent, key, payload, now())
 
     return offer
 
 
-def _lockstep_fate(agent: int, emulation: LinkEmulation) -> Callable[[int, bytes], bool]:
+def _lockstep_fate(agent: int, emulation: LinkEmulation) -> Callable[[int, int, bytes], bool]:
     """Lockstep: time does not pass, so each packet's fate is drawn, in arrival order
     per link (one packet a round), as whether it would arrive within the round's budget."""
     rngs: dict[int, random.Random] = {}
 
-    def arrives(sender: int, payload: bytes) -> bool:
+    def arrives(sender: int, step: int, payload: bytes) -> bool:
         if sender not in rngs:
             rngs[sender] = random.Random(link_seed(emulation.seed, sender, agent))
         return lockstep_fate(
-            emulation.links(sender, agent), rngs[sender], payload, emulation.round_budget
+            emulation.links(sender, agent),
+            rngs[sender],
+            payload,
+            emulation.round_budget,
+            step * emulation.dt,
         )
 
     return arrives

@@ -111,6 +111,11 @@ def build_parser() -> argparse.ArgumentParser:
     _net_args(p)
     p.add_argument("--out", type=Path, help="folder for the run's files")
     p.add_argument("--report", type=Path, help="write the plant's timing report (JSON) here")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="real time: go on from the journal a plant that died left in --out",
+    )
 
     p = sub.add_parser(
         "router",
@@ -369,6 +374,8 @@ def cmd_plant(args: argparse.Namespace) -> int:
         if realtime
         else net.lockstep_timeout,
         startup_timeout=net.startup_timeout,
+        resume=args.resume,
+        silent_rounds=net.silent_rounds,
     )
     _logging()
     bus = _bus(scn, 0, args)

@@ -42,7 +42,7 @@ from net import keys
 from net.bus import Bus, Subscription, Token, ZenohBus
 from net.codec import Decoder, receive
 from net.drops import DropCounter
-from net.messages import CmdMsg, MetricsMsg, StateMsg
+from net.messages import CmdMsg, MetricsMsg, StateMsg, StatusMsg
 from net.session import ZenohConfig
 from sim.blueprint import blueprint
 from sim.runner import Fleet
@@ -359,6 +359,10 @@ class FleetLogger:
         self._pending: dict[int, _Pieces] = {}
         self._metrics: dict[int, dict[int, MetricsMsg]] = {}
         self._dropped = [0] * self.N
+        # A holding vehicle's agent sends no plans: the last one, which its autopilot
+        # flies on, stands in for them, so that the steps are still logged whole.
+        self._holding = [False] * self.N
+        self._last_plan: list[CmdMsg | None] = [None] * self.N
         self.logged: list[int] = []
         self.last = -1  # the newest step logged
         self._last_metrics = -1
@@ -375,7 +379,7 @@ class FleetLogger:
         prefix = keys.prefix(self.fleet)
         self._worker = threading.Thread(target=self._work, name="flotilla-logger", daemon=True)
         self._worker.start()
-        for kind in (keys.Kind.STATE, keys.Kind.PLAN, keys.Kind.METRICS):
+        for kind in (keys.Kind.STATE, keys.Kind.PLAN, keys.Kind.METRICS, keys.Kind.STATUS):
             self._handles.append(bus.subscribe(f"{prefix}/{kind}/*", self._enqueue))
         self._handles.append(bus.watch_alive(keys.alive(self.fleet, "plant", 0), self._on_plant))
         self._handles.append(bus.declare_alive(keys.alive(self.fleet, "logger", 0)))
@@ -452,7 +456,7 @@ class FleetLogger:
         msg = receive(self.decoder, self.drops, key, payload, 0)
         if msg is None:
             return
-        who = msg.vehicle if isinstance(msg, StateMsg) else msg.sender
+        who = msg.vehicle if isinstance(msg, StateMsg | StatusMsg) else msg.sender
         if who >= self.N:
             self.drops.count("sender", f"{key}: no vehicle {who} in a fleet of {self.N}")
             return
@@ -462,17 +466,40 @@ class FleetLogger:
         if isinstance(msg, CmdMsg) and (msg.degree, msg.horizon) != (self._degree, self._horizon):
             self.drops.count("value", f"{key}: a plan of another horizon or degree")
             return
-        if msg.step <= self.last:
+        if isinstance(msg, StatusMsg):
+            self._on_status(msg)
+            if not (msg.holding and (plan := self._last_plan[who])):
+                return
+            self._offer(msg.step, who, plan, stand_in=True)
+            return
+        if isinstance(msg, CmdMsg):
+            self._last_plan[who] = msg
+        self._offer(msg.step, who, msg)
+
+    def _offer(self, step: int, who: int, msg: StateMsg | CmdMsg, stand_in: bool = False) -> None:
+        if step <= self.last:
             return  # a piece of a step that is logged already or was given up
-        pieces = self._pending.setdefault(msg.step, _Pieces())
+        pieces = self._pending.setdefault(step, _Pieces())
         if isinstance(msg, StateMsg):
             pieces.states[who] = msg
+        elif stand_in:
+            pieces.plans.setdefault(who, msg)
         else:
             pieces.plans[who] = msg
         if len(pieces.states) == len(pieces.plans) == self.N:
-            self._complete(msg.step)
+            self._complete(step)
         elif len(self._pending) > _MAX_PENDING:
             self._give_up(min(self._pending))
+
+    def _on_status(self, msg: StatusMsg) -> None:
+        i = msg.vehicle
+        if msg.holding != self._holding[i]:
+            self._holding[i] = msg.holding
+            if msg.holding:
+                text = f"vehicle {i} holding: its agent is gone; it flies its last plan, then holds"
+            else:
+                text = f"vehicle {i}: its agent is back"
+            self.rows.event(msg.step, text, "WARN" if msg.holding else "INFO")
 
     def _complete(self, k: int) -> None:
         for j in sorted(s for s in self._pending if s < k):

@@ -72,6 +72,8 @@ def agent_timing(scn: Scenario, realtime: bool, speed: float = 1.0) -> AgentTimi
         barrier_timeout=net.realtime_fraction * dt / speed if realtime else net.lockstep_timeout,
         startup_timeout=net.startup_timeout,
         time_scale=1.0 / speed,
+        plant_timeout=net.plant_timeout,
+        silent_rounds=net.silent_rounds,
     )
 
 
@@ -80,4 +82,4 @@ def link_emulation(scn: Scenario) -> LinkEmulation | None:
     if not scn.links.active:
         return None
     budget = scn.network.realtime_fraction * scn.horizon.dt
-    return LinkEmulation(scn.links.link, scn.links.seed, budget)
+    return LinkEmulation(scn.links.link, scn.links.seed, budget, scn.horizon.dt)

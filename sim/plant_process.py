@@ -4,6 +4,12 @@ Lockstep: step k starts when every agent's cmd(k) is in (or a long timeout), so 
 run is deterministic and reproduces the in-process run. Real time: steps start on a
 wall clock scaled by `speed`; a command that misses its deadline is a missed deadline,
 counted, and that vehicle flies on along its previous plan.
+
+Faults (docs/design.md): an agent that is gone (its token went, or it was silent for
+`network.silent_rounds` steps) is no longer waited for; its vehicle flies the last plan
+to its end and then holds (sim.hold), and the plant says so on `status/<i>` every step
+until the agent is back. In real time with `out`, every step goes to a journal
+(sim.journal) from which a restarted plant resumes.
 """
 
 from __future__ import annotations
@@ -11,6 +17,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,13 +27,16 @@ import numpy as np
 from agents.core import Plan
 from agents.flat import Frame
 from agents.process import msg_to_plan
+from agents.roster import Change, Roster
 from net import keys
 from net.barrier import NeighbourBarrier
 from net.bus import Bus
 from net.codec import Decoder, encode, receive
 from net.drops import DropCounter
 from net.membership import Membership
-from net.messages import CmdMsg, MetricsMsg, StateMsg
+from net.messages import CmdMsg, MetricsMsg, StateMsg, StatusMsg
+from sim import journal
+from sim.hold import exhausted, safe_plan
 from sim.output import write_run
 from sim.plant import PlantCore
 from sim.runner import RunLog, StepRecord
@@ -41,6 +51,8 @@ class PlantTiming:
     speed: float  # simulated seconds per wall-clock second, real time only
     cmd_timeout: float  # s of wall clock to wait for the commands of a step
     startup_timeout: float
+    resume: bool = False  # go on from the journal in `out` (real time)
+    silent_rounds: int = 20  # missed deadlines in a row after which an agent is gone
 
 
 @dataclass
@@ -100,9 +112,15 @@ def run_plant(
         bus.subscribe(f"{keys.prefix(fleet)}/{keys.Kind.METRICS}/*", on_metrics),
     ]
     members = Membership(bus, keys.prefix(fleet), drops)
+    dt = scn.horizon.dt
+    header = {"scenario": scn.run.name, "fleet": fleet, "vehicles": N, "dt": dt}
+    path = out / journal.NAME if out is not None and timing.realtime else None
+    resumed, resume_at = journal.read(path, header) if path and timing.resume else (None, None)
     token = bus.declare_alive(keys.alive(fleet, "plant", 0))
     agents = {keys.member("agent", i) for i in range(N)}
-    if not members.wait_for(agents, timing.startup_timeout):
+    # A plant that resumes a running fleet goes on with whoever is there.
+    wait = min(timing.startup_timeout, 2.0) if resumed else timing.startup_timeout
+    if not members.wait_for(agents, wait) and not resumed:
         missing = ", ".join(sorted(agents - members.alive()))
         log.error("plant: gave up waiting for %s", missing)
         return 3, report
@@ -113,33 +131,54 @@ def run_plant(
         f"real time x{timing.speed:g}" if timing.realtime else "lockstep",
     )
 
-    dt = scn.horizon.dt
     plans: list[Plan] = [hold_plan(plant, X, i, 0.0) for i in range(N)]
     runlog = RunLog()
+    k0 = 0
+    if resumed is not None:
+        k0, X, plans, runlog = resumed.step, resumed.X, resumed.plans, resumed.runlog
+        log.info("plant: resuming at step %d from %s", k0, path)
+        _commands_of(bus, fleet, N, k0, plans, lambda key, p: receive(decoder, drops, key, p, k0))
+    elif timing.resume:
+        log.warning("plant: nothing to resume from; starting the run afresh")
+    record = journal.Journal(path, header, resume_at if resumed else None) if path else None
+    roster = Roster(members, "agent", list(range(N)), timing.silent_rounds)
     state_keys = [keys.state(fleet, i) for i in range(N)]
+    status_keys = [keys.status(fleet, i) for i in range(N)]
+    horizon = scn.horizon.T
     period = dt / timing.speed
     t_start = last_start = time.perf_counter()
-    for k in range(steps):
+    for k in range(k0, steps):
         t = k * dt
         if timing.realtime:
             # Steps start on the clock, not when the previous one finished.
-            delay = t_start + k * period - time.perf_counter()
+            delay = t_start + (k - k0) * period - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
         t_step = time.perf_counter()
         current["step"] = k
+        change = roster.update(cmds.heard() if roster.inactive else ())
+        if change is not None or k == k0:
+            _announce(bus, status_keys, k, change, roster, cmds)
+        for i in roster.inactive:  # only while a vehicle holds: none in a healthy run
+            bus.publish(status_keys[i], encode(StatusMsg(k, i, True)))
         for i in range(N):
             bus.publish(state_keys[i], encode(StateMsg(k, t, i, X[i])))
         got = cmds.wait(k, 0)
         t_got = time.perf_counter()
-        late = [i for i in range(N) if i not in got]
+        roster.record(got)
+        late = [i for i in sorted(roster.active) if i not in got]
         for i, msg in got.items():
             plans[i] = msg_to_plan(msg)
+        for i in range(N):
+            if exhausted(plans[i], t, dt, horizon):
+                plans[i] = safe_plan(plant, X, i, t, plans[i])
         with gate:
             X, samples = plant.advance(X, t, plans)
         t_done = time.perf_counter()
         records = [StepRecord(0.0, i in late or plans[i].fallback, 0) for i in range(N)]
         runlog.add(samples, records, list(plans))
+        if record is not None:
+            record.step(k, X, plans, samples, records)
         report.wait_ms.append((t_got - t_step) * 1e3)
         report.integrate_ms.append((t_done - t_got) * 1e3)
         report.missed.append(late)
@@ -148,7 +187,9 @@ def run_plant(
         last_start = t_step
     for i in range(N):  # the final state tells the agents the run is over
         bus.publish(state_keys[i], encode(StateMsg(steps, steps * dt, i, X[i])))
-    _collect_metrics(report, lock, steps, N, timeout=5.0)
+    if record is not None:
+        record.close()
+    _collect_metrics(report, lock, range(k0, steps), roster.active, timeout=5.0)
     for k, recs in enumerate(runlog.steps):
         for i, rec in enumerate(recs):
             m = report.metrics.get((k, i))
@@ -166,12 +207,43 @@ def run_plant(
 
 
 def _collect_metrics(
-    report: PlantReport, lock: threading.Lock, steps: int, N: int, timeout: float
+    report: PlantReport, lock: threading.Lock, steps: range, agents: set[int], timeout: float
 ) -> None:
-    """Metrics of the last steps may still be on their way: wait a little for them."""
+    """Metrics of the last steps may still be on their way: wait a little for them (of
+    the agents still there: one that was gone for a while has gaps)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         with lock:
-            if all((k, i) in report.metrics for k in range(steps) for i in range(N)):
+            if all((k, i) in report.metrics for k in steps[-1:] for i in agents):
                 return
         time.sleep(0.02)
+
+
+def _commands_of(
+    bus: Bus, fleet: str, N: int, k: int, plans: list[Plan], rx: Callable[[str, bytes], object]
+) -> None:
+    """The agents may have planned step k for the plant that died before it took their
+    commands: they do not send them again, so ask for their last plans."""
+    for i in range(N):
+        for key, payload in bus.get(keys.spline(fleet, i), timeout=1.0):
+            msg = rx(key, payload)
+            if isinstance(msg, CmdMsg) and msg.step == k:
+                plans[i] = msg_to_plan(msg)
+
+
+def _announce(
+    bus: Bus,
+    status_keys: list[str],
+    k: int,
+    change: Change | None,
+    roster: Roster,
+    cmds: NeighbourBarrier[CmdMsg],
+) -> None:
+    """Wait only for the agents that are there; say which vehicles hold, and which no
+    longer do."""
+    cmds.expect(roster.active)
+    for i in sorted(change.gone if change else roster.inactive):
+        log.warning("plant: agent %d is gone; vehicle %d flies its last plan, then holds", i, i)
+    for i in sorted(change.back if change else ()):
+        log.info("plant: agent %d is back; vehicle %d no longer holds", i, i)
+        bus.publish(status_keys[i], encode(StatusMsg(k, i, False)))

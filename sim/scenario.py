@@ -72,6 +72,9 @@ class PlantConfig:
     max_substep: float = 0.05
     kp: float = 0.0
     kd: float = 0.0
+    # A marine vehicle whose agent is gone, once its last plan has run out, keeps its
+    # heading at this surge speed (m/s); a robot stops.
+    hold_speed: float = 0.2
 
 
 @dataclass(frozen=True)
@@ -104,6 +107,11 @@ class NetworkConfig:
     lockstep_timeout: float = 30.0  # s per barrier wait in lockstep (a dead peer, not a slow one)
     realtime_fraction: float = 0.5  # of a scaled step: how long the barrier and the plant wait
     startup_timeout: float = 120.0  # s to wait for the other processes to come up
+    # Faults (docs/design.md, "Faults"): a peer silent for this many rounds in a row is
+    # treated as dead until it is heard again; agents in real time wait this long (s of
+    # wall clock) for a plant that has gone to come back.
+    silent_rounds: int = 20
+    plant_timeout: float = 120.0
 
 
 @dataclass(frozen=True)
@@ -117,6 +125,8 @@ class LinkOverride:
     jitter: float = 0.0
     rate: float = 0.0
     queue: int = 64
+    after: float = 0.0  # simulated s from which the override holds
+    until: float = 0.0  # simulated s at which it ends; 0: never
 
 
 @dataclass(frozen=True)
@@ -138,7 +148,12 @@ class LinksConfig:
         for o in self.overrides:
             if (o.sender, o.receiver) == (sender, receiver):
                 spec = o
-        return LinkConfig(spec.loss, spec.delay, spec.jitter, spec.rate or math.inf, spec.queue)
+        window = (0.0, math.inf)
+        if isinstance(spec, LinkOverride):
+            window = (spec.after, spec.until or math.inf)
+        return LinkConfig(
+            spec.loss, spec.delay, spec.jitter, spec.rate or math.inf, spec.queue, False, *window
+        )
 
     @property
     def active(self) -> bool:
@@ -425,10 +440,13 @@ def check(s: Scenario) -> None:
     need(net.lockstep_timeout > 0, "network.lockstep_timeout", "must be positive")
     need(0 < net.realtime_fraction < 1, "network.realtime_fraction", "must lie in (0, 1)")
     need(net.startup_timeout > 0, "network.startup_timeout", "must be positive")
+    need(net.silent_rounds >= 1, "network.silent_rounds", "must be at least 1")
+    need(net.plant_timeout > 0, "network.plant_timeout", "must be positive")
+    need(s.plant.hold_speed >= 0, "plant.hold_speed", "must not be negative")
     try:
         s.links.link(-1, -1)
         for o in s.links.overrides:
-            LinkConfig(o.loss, o.delay, o.jitter, o.rate or math.inf, o.queue)
+            s.links.link(o.sender, o.receiver)
             need(
                 0 <= o.sender < s.vehicles and 0 <= o.receiver < s.vehicles,
                 "links.overrides",
