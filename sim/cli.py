@@ -255,6 +255,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("sweep", help="a shipped sweep (loss, delay, rate, scale, ...) or a TOML file")
     p.add_argument("--out", type=Path, help="folder for the runs and results (default runs/NAME)")
     p.add_argument("--jobs", type=int, default=1, help="runs at a time (default 1)")
+    p.add_argument(
+        "--remeasure",
+        action="store_true",
+        help="run nothing: measure the runs already in --out again and rewrite the results",
+    )
 
     p = sub.add_parser(
         "netns",
@@ -750,7 +755,7 @@ def cmd_netns(args: argparse.Namespace) -> int:
 def cmd_experiment(args: argparse.Namespace) -> int:
     from sim.experiment import main as run_experiment
 
-    return run_experiment(args.sweep, args.out, args.jobs)
+    return run_experiment(args.sweep, args.out, args.jobs, args.remeasure)
 
 
 def cmd_bench_solve(args: argparse.Namespace) -> int:

@@ -331,7 +331,20 @@ def run_one(sweep: Sweep, spec: RunSpec, scn: Scenario, folder: Path, ports: Por
                 break
     finally:
         ports.give_back(base, count)
-    return RunResult(spec, folder, status, time.monotonic() - t0, attempts)
+    res = RunResult(spec, folder, status, time.monotonic() - t0, attempts)
+    (folder / "result.json").write_text(
+        json.dumps({"status": status, "wall_s": res.wall_s, "attempts": attempts}) + "\n"
+    )
+    return res
+
+
+def recorded(spec: RunSpec, folder: Path) -> RunResult:
+    """A run done before, from its result.json (a run that never finished: status -1)."""
+    try:
+        r = json.loads((folder / "result.json").read_text())
+    except (OSError, ValueError):
+        return RunResult(spec, folder, -1, math.nan, 0)
+    return RunResult(spec, folder, int(r["status"]), float(r["wall_s"]), int(r["attempts"]))
 
 
 # What the launcher prints when a signal stops it (sim.launch._supervise).
@@ -396,7 +409,9 @@ def run_sweep(
         return list(pool.map(one, range(len(specs))))
 
 
-def main(sweep_file: str | Path, out: Path | None, jobs: int) -> int:
+def main(sweep_file: str | Path, out: Path | None, jobs: int, remeasure: bool = False) -> int:
+    """Run a sweep (or, with `remeasure`, only measure the runs already in `out`) and
+    write its results; the exit status is 1 when a run failed."""
     from sim import experiment_report as rep
 
     if jobs < 1:
@@ -405,6 +420,14 @@ def main(sweep_file: str | Path, out: Path | None, jobs: int) -> int:
     out = out or Path("runs") / sweep.name
     out.mkdir(parents=True, exist_ok=True)
     rows: dict[int, dict] = {}
+    if remeasure:
+        specs = expand(sweep)
+        check_runs(sweep, specs)
+        done = [recorded(spec, out / f"run{spec.index:03d}") for spec in specs]
+        for res in done:
+            if res.status == -1:
+                raise SweepError(f"--remeasure: no finished run in {res.folder}")
+        return _report(sweep, done, [rep.measure(sweep, r) for r in done], out)
 
     def note(res: RunResult) -> str:
         row = rep.measure(sweep, res)
@@ -413,7 +436,12 @@ def main(sweep_file: str | Path, out: Path | None, jobs: int) -> int:
         return "" if math.isnan(err) else f", path-error RMS {err:.2e} m"
 
     results = run_sweep(sweep, out, jobs, note)
-    table = [rows[r.spec.index] for r in results]
+    return _report(sweep, results, [rows[r.spec.index] for r in results], out)
+
+
+def _report(sweep: Sweep, results: list[RunResult], table: list[dict], out: Path) -> int:
+    from sim import experiment_report as rep
+
     written = rep.write_all(sweep, table, out)
     print(rep.markdown_table(sweep, table))
     print(f"wrote {', '.join(str(p) for p in written)}")

@@ -44,6 +44,7 @@ COLUMNS = [
     "packets_sent",
     "packets_lost",
     "missed_deadlines",
+    "missed_deadlines_late",
     "fallbacks",
     "path_error_rms",
     "path_error_max_late",
@@ -62,6 +63,7 @@ _TABLE = [
     ("step_wall_ms_median", "step wall ms median", ".2f"),
     ("packets_lost", "packets lost", "d"),
     ("missed_deadlines", "missed deadlines", "d"),
+    ("missed_deadlines_late", "of them t≥settle", "d"),
 ]
 _DROPPED = re.compile(r"agent (\d+): dropped (\{[^}]*\})")
 
@@ -138,15 +140,21 @@ def measure(sweep: Sweep, res: RunResult) -> dict:
         if rep["bytes_sent"][k][i] is not None
     ]
     nbytes = sum(b for _, b, _ in sent)
-    packets = sum(p for _, _, p in sent)
-    row["packets_sent"] = packets
-    row["bytes_per_packet"] = nbytes / packets if packets else math.nan
+    # An agent that takes a neighbour for dead sends it nothing, so bytes over the
+    # packets the graph allows would undercount. The largest ratio of any agent-step is
+    # the packet size of a step in which an agent sent to every neighbour.
+    per = [b / p for k, b, p in sent if k > 0 and b > 0 and p > 0]
+    row["bytes_per_packet"] = float(np.max(per)) if per else math.nan
+    row["packets_sent"] = round(nbytes / row["bytes_per_packet"]) if per else 0
     # The steady rate, without step 0's burst of K_init rounds; per simulated second (on
     # the wire a real-time run at speed X moves X times as many per wall second).
     steady = sum(b for k, b, _ in sent if k > 0)
     if steps > 1:
         row["bytes_per_s_per_link"] = steady / (2 * len(es)) / ((steps - 1) * scn.horizon.dt)
     row["missed_deadlines"] = sum(len(m) for m in rep["missed"])
+    # In real time the initialisation's K_init rounds outlast the first deadlines.
+    first = math.ceil(sweep.settle / scn.horizon.dt - 1e-9)
+    row["missed_deadlines_late"] = sum(len(m) for m in rep["missed"][first:])
     row["fallbacks"] = summary["fleet"]["fallbacks"]
     t, err, s = ts["t"], ts["path_error"], ts["s"]
     settled, conv = t >= sweep.settle, t >= sweep.converge_after
@@ -207,19 +215,21 @@ def plots(sweep: Sweep, rows: list[dict], out: Path) -> list[Path]:
         groups: dict[str, list[dict]] = {}
         for r in rows:
             groups.setdefault(", ".join(f"{k}={r.get(k)}" for k in others), []).append(r)
-        fig, ax = plt.subplots(figsize=(6, 4))
+        fig, (ax, a2) = plt.subplots(1, 2, figsize=(10, 4))
         for name, rs in groups.items():
             x = [at[str(r.get(key))] for r in rs]
             for col, style in (("path_error_rms", "o-"), ("path_error_max_late", "s--")):
                 label = f"{'RMS t≥settle' if col == 'path_error_rms' else 'max t≥conv.'} {name}"
                 ax.plot(x, [r[col] for r in rs], style, label=label.strip())
-        ax.set_xticks(range(len(xs)), xs)
-        ax.set_xlabel(key)
-        ax.set_ylabel("path error (m)")
-        ax.set_yscale("log")
-        ax.set_title(f"{sweep.name}: path error against {key}")
-        ax.grid(True, which="both", alpha=0.3)
+            a2.plot(x, [r["consensus_spread_max"] for r in rs], "o-", label=name or None)
+        for a, what in ((ax, "path error (m)"), (a2, "max s-spread t≥settle (m)")):
+            a.set_xticks(range(len(xs)), xs)
+            a.set_xlabel(key)
+            a.set_ylabel(what)
+            a.set_yscale("log")
+            a.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
+        fig.suptitle(f"{sweep.name}: path error and consensus against {key}")
         fig.tight_layout()
         path = out / f"error_vs_{_slug(key)}.png"
         fig.savefig(path, dpi=110)
@@ -259,13 +269,15 @@ def report_md(sweep: Sweep, rows: list[dict], figures: list[Path]) -> str:
         f"- Path-error RMS over every vehicle for t ≥ {sweep.settle:g} s; the max path error "
         f"for t ≥ {sweep.converge_after:g} s; s-spread = max_i s_i − min_i s_i for t ≥ "
         f"{sweep.settle:g} s.",
-        "- B/packet: bytes the agents sent over ADMM, per packet; B/s/link: per directed "
-        "link and simulated second after step 0 (a real-time run at speed X puts X times as "
-        "many on the wire per wall second).",
+        "- B/packet: an ADMM packet's size, from the agents' bytes sent per step and "
+        "neighbour (the largest such ratio: an agent that takes a neighbour for dead sends "
+        "it nothing); B/s/link: bytes sent per directed link and simulated second after step "
+        "0 (a real-time run at speed X puts X times as many on the wire per wall second).",
         "- Round: an agent's wait at the neighbour barrier per step; solve: its local solve; "
         "step wall: the plant's period. Step 0 (the initialisation rounds) is left out.",
         "- Packets lost: packets that missed their round (barrier timeouts, and emulated "
-        "losses in lockstep). Missed deadlines: commands the plant did not have in time.",
+        "losses in lockstep). Missed deadlines: commands the plant did not have in time "
+        "(in real time the first steps' are the initialisation's K_init rounds).",
         "",
     ]
     lines += [f"![{p.stem}]({p.name})" for p in figures]

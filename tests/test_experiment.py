@@ -64,6 +64,17 @@ def test_a_tiny_sweep_writes_results_plots_and_report(tmp_path: Path) -> None:
     assert "| run | links.loss | status |" in report and "error_vs_links_loss.png" in report
     assert (out / "run000" / "timeseries.npz").exists()
     assert (out / "run001" / "launch.log").exists()
+    # Measured again from what the runs left, without running them: the same results.
+    before = (out / "results.csv").read_text()
+    (out / "results.csv").unlink()
+    res = subprocess.run(
+        [*CLI, "experiment", str(sweep), "--out", str(out), "--remeasure"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 0, res.stderr
+    assert (out / "results.csv").read_text() == before
 
 
 def _sweep_error(tmp_path: Path, text: str) -> str:
