@@ -766,12 +766,12 @@ def cmd_bench_solve(args: argparse.Namespace) -> int:
         raise ScenarioError(f"--steps: must be positive, got {args.steps}")
     log = simulate(scn, (args.steps + 1) * scn.horizon.dt)
     ms = log.arrays()["solve_ms"][1:].ravel()  # step 0 holds the cold-start rounds
-    from agents.problem import LocalProblem
+    from agents.core import make_problem
 
-    lp = LocalProblem(scn.controller)
+    lp = make_problem(scn.controller)
     out = {
         "scenario": scn.run.name,
-        "solver": scn.solver.plugin,
+        "solver": lp.solver.plugin,  # collocation: always IPOPT (agents.collocation)
         "median_ms": float(np.median(ms)),
         "p90_ms": float(np.percentile(ms, 90)),
         "max_ms": float(ms.max()),
