@@ -19,7 +19,9 @@ import numpy as np
 
 from agents.formation import edges, neighbours, offsets
 from sim.experiment import RunResult, Sweep
+from sim.runner import Fleet
 from sim.scenario import load
+from sim.summary import desired
 
 # Columns after the swept keys, in order; report.md shows the ones in _TABLE.
 COLUMNS = [
@@ -48,12 +50,14 @@ COLUMNS = [
     "fallbacks",
     "path_error_rms",
     "path_error_max_late",
+    "formation_error_rms",
     "consensus_spread_max",
     "drops",
 ]
 _TABLE = [
     ("path_error_rms", "path-error RMS t≥settle (m)", ".2e"),
     ("path_error_max_late", "max path error t≥conv. (m)", ".2e"),
+    ("formation_error_rms", "formation-error RMS t≥settle (m)", ".2e"),
     ("consensus_spread_max", "s-spread max t≥settle", ".1e"),
     ("bytes_per_packet", "B/packet", ".0f"),
     ("bytes_per_s_per_link", "B/s/link", ".1f"),
@@ -160,6 +164,13 @@ def measure(sweep: Sweep, res: RunResult) -> dict:
     settled, conv = t >= sweep.settle, t >= sweep.converge_after
     if settled.any():
         row["path_error_rms"] = float(np.sqrt(np.mean(err[settled] ** 2)))
+        # Each agent's path error is measured at its own s_i, so it stays small when
+        # consensus fails; the formation error is measured at the fleet's mean s.
+        s_bar = np.repeat(s[settled].mean(axis=1, keepdims=True), scn.vehicles, axis=1)
+        q_d = desired(Fleet(scn), s_bar)
+        row["formation_error_rms"] = float(
+            np.sqrt(np.mean(np.sum((ts["q"][settled] - q_d) ** 2, axis=-1)))
+        )
         row["consensus_spread_max"] = float((s.max(1) - s.min(1))[settled].max())
     if conv.any():
         row["path_error_max_late"] = float(err[conv].max())
@@ -237,7 +248,7 @@ def plots(sweep: Sweep, rows: list[dict], out: Path) -> list[Path]:
         written.append(path)
 
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(8, 3.5))
-        labels = [r["label"] for r in rows]
+        labels = [", ".join(str(r.get(k)) for k in sweep.keys) for r in rows]
         a1.bar(range(len(rows)), [r["bytes_per_packet"] for r in rows])
         a1.set_ylabel("bytes per ADMM packet")
         a2.bar(range(len(rows)), [r["bytes_per_s_per_link"] for r in rows])
@@ -268,7 +279,8 @@ def report_md(sweep: Sweep, rows: list[dict], figures: list[Path]) -> str:
         "",
         f"- Path-error RMS over every vehicle for t ≥ {sweep.settle:g} s; the max path error "
         f"for t ≥ {sweep.converge_after:g} s; s-spread = max_i s_i − min_i s_i for t ≥ "
-        f"{sweep.settle:g} s.",
+        f"{sweep.settle:g} s. A vehicle's path error is measured at its own s_i; the "
+        "formation error at the fleet's mean s, so it grows when consensus fails.",
         "- B/packet: an ADMM packet's size, from the agents' bytes sent per step and "
         "neighbour (the largest such ratio: an agent that takes a neighbour for dead sends "
         "it nothing); B/s/link: bytes sent per directed link and simulated second after step "
