@@ -16,6 +16,8 @@ from pathlib import Path
 
 PUBLISH = ("put", "liveliness_token")
 READ = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query")
+ANSWER = ("declare_queryable", "reply")  # a queryable on the process's own key
+ASK = ("query",)
 EVERYTHING = (
     "put",
     "delete",
@@ -69,7 +71,11 @@ def fleet_acl(fleet: str, agents: int) -> dict:
     """The router's `access_control` section for a fleet of `agents` agents."""
     p = f"flotilla/{fleet}"
     rules = [
-        _rule("plant-publish", PUBLISH, [f"{p}/state/*", f"{p}/alive/plant/0"]),
+        _rule(
+            "plant-publish",
+            PUBLISH,
+            [f"{p}/state/*", f"{p}/status/*", f"{p}/alive/plant/0"],
+        ),
         _rule("plant-read", READ, [f"{p}/cmd/*", f"{p}/metrics/*", f"{p}/alive/**"]),
         _rule("observer-publish", PUBLISH, [f"{p}/alive/logger/*"]),
         _rule("observer-read", READ, [f"{p}/**"]),
@@ -106,9 +112,13 @@ def fleet_acl(fleet: str, agents: int) -> dict:
                 ],
             ),
             _rule(f"{u}-read", READ, [f"{p}/state/{i}", f"{p}/admm/*/{i}", f"{p}/alive/**"]),
+            # Rejoining: agent i hands out its own last plan and asks for the others'.
+            _rule(f"{u}-answer", ANSWER, [f"{p}/spline/{i}"]),
+            _rule(f"{u}-ask", ASK, [f"{p}/spline/*"]),
         ]
         subjects.append({"id": u, "usernames": [u]})
-        policies.append({"id": u, "rules": [f"{u}-publish", f"{u}-read"], "subjects": [u]})
+        own = [f"{u}-publish", f"{u}-read", f"{u}-answer", f"{u}-ask"]
+        policies.append({"id": u, "rules": own, "subjects": [u]})
     return {
         "enabled": True,
         "default_permission": "deny",

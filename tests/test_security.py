@@ -184,3 +184,21 @@ def test_tls_needs_tls_endpoints_and_the_ca_file(tmp_path: Path) -> None:
     tls_client = ["network.mode=client", 'network.connect=["tls/127.0.0.1:7447"]']
     with pytest.raises(ScenarioError, match=r"security\.tls_ca: no such file"):
         load("marine", [*tls_client, f"security.tls_ca={tmp_path / 'ca.pem'}"])
+
+
+def test_a_rejoining_agent_may_ask_for_a_plan_and_answer_only_for_its_own(secure) -> None:
+    from net import keys
+    from net.bus import ZenohBus
+
+    _, _, port, creds = secure
+    agent0 = ZenohBus(_client(port, "agent-0", creds["agent-0"]))
+    agent1 = ZenohBus(_client(port, "agent-1", creds["agent-1"]))
+    agent1.declare_queryable(keys.spline("marine", 1), lambda key: b"agent 1's plan")
+    agent1.declare_queryable(keys.spline("marine", 2), lambda key: b"forged")  # not its own
+    time.sleep(0.5)
+    assert agent0.get(keys.spline("marine", 1), timeout=2.0) == [
+        (keys.spline("marine", 1), b"agent 1's plan")
+    ]
+    assert agent0.get(keys.spline("marine", 2), timeout=1.0) == []
+    agent0.close()
+    agent1.close()
