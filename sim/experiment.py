@@ -74,7 +74,7 @@ class Sweep:
     settle: float = 60.0
     converge_after: float = 100.0
     timeout: float = 1800.0  # wall seconds a run may take before it counts as failed
-    retries: int = 1  # a run stopped by someone else's SIGTERM is run again this often
+    retries: int = 2  # a run stopped from outside or by a taken port is run again this often
     common: list[str] = field(default_factory=list)
     grid: dict[str, list[object]] = field(default_factory=dict)
     runs: list[dict[str, object]] = field(default_factory=list)
@@ -264,9 +264,12 @@ class Ports:
         self._taken: set[int] = set()
 
     def take(self, count: int) -> int:
+        # Below the kernel's ephemeral range: there, the fleets' own outgoing connections
+        # (every peer connects to every other) could take a port before its listener.
+        low = _ephemeral_low()
         with self._lock:
             for _ in range(500):
-                base = random.randrange(20000, 60000 - count)
+                base = random.randrange(10000, low - count)
                 want = set(range(base, base + count))
                 if want & self._taken or not _free(base, count):
                     continue
@@ -277,6 +280,13 @@ class Ports:
     def give_back(self, base: int, count: int) -> None:
         with self._lock:
             self._taken -= set(range(base, base + count))
+
+
+def _ephemeral_low() -> int:
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768  # Linux's default
 
 
 def _free(base: int, count: int) -> bool:
@@ -307,30 +317,31 @@ def run_one(sweep: Sweep, spec: RunSpec, scn: Scenario, folder: Path, ports: Por
     """One `flotilla launch`, its log in folder/launch.log, its files beside it."""
     folder.mkdir(parents=True, exist_ok=True)
     count = scn.vehicles + 2
-    base = ports.take(count)
-    fleet = f"{sweep.name}-{spec.index}-{base}".replace(" ", "_")
-    cmd = [sys.executable, "-m", "sim.cli", "launch", sweep.scenario]
-    for o in [*spec.overrides, f"network.port={base}", f"run.fleet={toml_value(fleet)}"]:
-        cmd += ["--set", o]
-    cmd += ["--realtime", "--speed", repr(spec.speed)] if spec.mode == "realtime" else []
-    cmd += ["--lockstep"] if spec.mode == "lockstep" else []
-    cmd += ["--duration", repr(spec.duration), "--out", str(folder)]
-    cmd += ["--report", str(folder / "report.json")]
-    (folder / "command.json").write_text(json.dumps(cmd) + "\n")
-    try:
-        attempts = 0
-        while True:
-            attempts += 1
-            t0 = time.monotonic()
+    attempts = 0
+    while True:
+        attempts += 1
+        base = ports.take(count)
+        fleet = f"{sweep.name}-{spec.index}-{base}".replace(" ", "_")
+        cmd = [sys.executable, "-m", "sim.cli", "launch", sweep.scenario]
+        for o in [*spec.overrides, f"network.port={base}", f"run.fleet={toml_value(fleet)}"]:
+            cmd += ["--set", o]
+        cmd += ["--realtime", "--speed", repr(spec.speed)] if spec.mode == "realtime" else []
+        cmd += ["--lockstep"] if spec.mode == "lockstep" else []
+        cmd += ["--duration", repr(spec.duration), "--out", str(folder)]
+        cmd += ["--report", str(folder / "report.json")]
+        (folder / "command.json").write_text(json.dumps(cmd) + "\n")
+        t0 = time.monotonic()
+        try:
             status = _attempt(cmd, folder / "launch.log", sweep.timeout)
-            # On a shared machine a launcher may be sent SIGTERM from outside: that says
-            # nothing about the run, so it is run again (Ctrl-C, SIGINT, is not).
-            log_text = (folder / "launch.log").read_text(errors="replace")
-            stopped = status == 128 + signal.SIGTERM and _STOPPED in log_text
-            if not stopped or attempts > sweep.retries:
-                break
-    finally:
-        ports.give_back(base, count)
+        finally:
+            ports.give_back(base, count)
+        # On a shared machine a port can be taken between the check and the listener, and
+        # a launcher can be sent SIGTERM from outside: neither says anything about the
+        # run, so it is run again, on other ports (Ctrl-C, SIGINT, is not).
+        log_text = (folder / "launch.log").read_text(errors="replace")
+        stopped = status == 128 + signal.SIGTERM and _STOPPED in log_text
+        if not (stopped or (status and _IN_USE in log_text)) or attempts > sweep.retries:
+            break
     res = RunResult(spec, folder, status, time.monotonic() - t0, attempts)
     (folder / "result.json").write_text(
         json.dumps({"status": status, "wall_s": res.wall_s, "attempts": attempts}) + "\n"
@@ -347,8 +358,10 @@ def recorded(spec: RunSpec, folder: Path) -> RunResult:
     return RunResult(spec, folder, int(r["status"]), float(r["wall_s"]), int(r["attempts"]))
 
 
-# What the launcher prints when a signal stops it (sim.launch._supervise).
+# What the launcher prints when a signal stops it (sim.launch._supervise), and what
+# Zenoh says when a listener's port is taken.
 _STOPPED = "SIGTERM, stopping the fleet"
+_IN_USE = "Address already in use"
 
 
 def _attempt(cmd: list[str], log_path: Path, timeout: float) -> int:
