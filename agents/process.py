@@ -27,7 +27,7 @@ from agents.core import AgentCore, Plan
 from agents.flat import Frame
 from agents.formation import edges, neighbours, offsets
 from agents.paths import make_path
-from agents.roster import Roster, warn_if_split
+from agents.roster import Roster, release_the_dead, warn_if_split
 from net import keys
 from net.barrier import NeighbourBarrier
 from net.bus import Bus
@@ -213,6 +213,7 @@ def run_agent(
     latest: dict[str, bytes] = {}
     spline = bus.declare_queryable(keys.spline(fleet, agent), lambda key: latest.get("plan"))
     roster = Roster(members, "agent", nbrs, timing.silent_rounds)
+    reaper = release_the_dead(bus, fleet, barrier)
     graph = _Graph(members, cfg, agent)
     log.info("agent %d: ready, neighbours %s", agent, nbrs)
 
@@ -298,7 +299,7 @@ def run_agent(
             ),
         )
         last = k
-    for s in (*subs, plant_watch, spline):
+    for s in (*subs, plant_watch, spline, reaper):
         s.undeclare()
     members.close()
     token.undeclare()

@@ -14,7 +14,10 @@ import logging
 from dataclasses import dataclass, field
 
 from net import keys
+from net.barrier import NeighbourBarrier
+from net.bus import Bus, Subscription
 from net.membership import Membership
+from net.rejected import Rejected
 
 
 @dataclass(frozen=True)
@@ -77,6 +80,21 @@ class Roster:
 
     def silent(self) -> set[int]:
         return set(self._silent)
+
+
+def release_the_dead(bus: Bus, fleet: str, barrier: NeighbourBarrier) -> Subscription:
+    """A dead agent is not waited for even in the round under way (`forget`); the
+    roster makes it official at the next step."""
+
+    def on_change(key: str, alive: bool) -> None:
+        try:
+            i = keys.parse(key).ids[0]
+        except Rejected:
+            return  # counted by the membership, which sees the same key
+        if not alive and i in barrier.neighbours:
+            barrier.forget(i)
+
+    return bus.watch_alive(f"{keys.prefix(fleet)}/{keys.Kind.ALIVE}/agent/*", on_change)
 
 
 def connected_without(n: int, edges: list[tuple[int, int]], gone: set[int]) -> bool:

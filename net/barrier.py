@@ -50,6 +50,13 @@ class NeighbourBarrier(Generic[P]):
             self._expected = frozenset(members)
             self._heard -= members
 
+    def forget(self, sender: int) -> None:
+        """Stop waiting for `sender` at once, in the wait in progress too: it is dead,
+        and in lockstep its round would otherwise last the whole timeout."""
+        with self._cond:
+            self._expected = self._expected - {sender}
+            self._cond.notify_all()
+
     def heard(self) -> set[int]:
         """Neighbours not expected that sent a packet since they stopped being expected."""
         with self._cond:
@@ -87,14 +94,14 @@ class NeighbourBarrier(Generic[P]):
             skipped = [(t, s) for t in sorted(self._pending) if t < tag for s in self._pending[t]]
             for t, _ in skipped:
                 self._pending.pop(t, None)
-            expected = self._expected
-            while not expected <= self._pending.get(tag, {}).keys():
+            while not self._expected <= self._pending.get(tag, {}).keys():
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     break
                 self._cond.wait(remaining)
             got = self._pending.pop(tag, {})
             self._done = tag
+            expected = self._expected
         for t, sender in skipped:
             self.drops.count("stale", f"{t} from {sender}, never waited for")
         for sender in sorted(expected - got.keys()):

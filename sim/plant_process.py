@@ -27,7 +27,7 @@ import numpy as np
 from agents.core import Plan
 from agents.flat import Frame
 from agents.process import msg_to_plan
-from agents.roster import Change, Roster
+from agents.roster import Change, Roster, release_the_dead
 from net import keys
 from net.barrier import NeighbourBarrier
 from net.bus import Bus
@@ -142,6 +142,7 @@ def run_plant(
         log.warning("plant: nothing to resume from; starting the run afresh")
     record = journal.Journal(path, header, resume_at if resumed else None) if path else None
     roster = Roster(members, "agent", list(range(N)), timing.silent_rounds)
+    reaper = release_the_dead(bus, fleet, cmds)
     state_keys = [keys.state(fleet, i) for i in range(N)]
     status_keys = [keys.status(fleet, i) for i in range(N)]
     horizon = scn.horizon.T
@@ -196,7 +197,7 @@ def run_plant(
             rec.solve_ms = m.solve_ms if m else float("nan")
     report.dropped = drops.snapshot()
     report.summary = write_run(scn, runlog, out)
-    for s in subs:
+    for s in (*subs, reaper):
         s.undeclare()
     members.close()
     token.undeclare()

@@ -72,10 +72,10 @@ class StepWatch:
 class Fleet:
     """The plant and six agents, each started (and killed) on its own."""
 
-    def __init__(self, tmp: Path, port: int, duration: float, *extra: str) -> None:
+    def __init__(self, tmp: Path, port: int, duration: float, lockstep: bool = False) -> None:
         self.tmp, self.port = tmp, port
         self.args = ["marine", "--set", f"network.port={port}", "--duration", str(duration)]
-        self.args += ["--realtime", "--speed", str(SPEED), *extra]
+        self.args += ["--lockstep"] if lockstep else ["--realtime", "--speed", str(SPEED)]
         self.out = tmp / "run"
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: list[Path] = []
@@ -141,6 +141,30 @@ def test_a_killed_agent_holds_its_vehicle_and_rejoins(tmp_path: Path) -> None:
     summary = json.loads((fleet.out / "summary.json").read_text())
     assert summary["fleet"]["steps"] == 200
     print(f"max path error after 60 s: {summary['fleet']['max_path_error_after_60s']:.4f}")
+
+
+def test_a_killed_agent_does_not_stall_a_lockstep_run(tmp_path: Path) -> None:
+    # The round under way when it dies is released at once, not after the lockstep
+    # timeout (30 s).
+    port = free_port_base(8)
+    fleet, watch = Fleet(tmp_path, port, 100.0, lockstep=True), StepWatch(port)
+    try:
+        for name in ["plant", *(f"agent {i}" for i in range(6))]:
+            fleet.start(name)
+        watch.wait_for(40, 120)
+        t0 = time.monotonic()
+        fleet.kill("agent 3")
+        status = fleet.wait_all(120)
+        rest = time.monotonic() - t0
+    finally:
+        watch.close()
+        fleet.stop()
+    text = fleet.text()
+    assert all(rc == 0 for rc in status.values()), (status, text)
+    assert "agent 3 is gone" in text, text
+    print(f"the last 60 steps after the kill: {rest:.1f} s")
+    assert rest < 20.0
+    assert np.delete(_errors(fleet.out, 99.9), 3).max() <= 0.05
 
 
 def test_a_hung_agent_is_dropped_while_silent_and_taken_back(tmp_path: Path) -> None:
@@ -211,7 +235,9 @@ def test_a_killed_plant_is_restarted_and_the_run_finishes(tmp_path: Path) -> Non
     ts = np.load(fleet.out / "timeseries.npz")
     assert len(ts["t"]) == 120 * 20  # the whole run, the part before the restart included
     assert np.all(np.diff(ts["t"]) > 0)
-    assert ts["path_error"][ts["t"] >= 100.0].max() <= 0.05
+    worst = ts["path_error"][ts["t"] >= 100.0].max()
+    print(f"max path error after 100 s: {worst:.4f}")
+    assert worst <= 0.05
 
 
 # -- the pieces, in process -------------------------------------------------------------
