@@ -38,11 +38,12 @@ def tag() -> str:
 def test_a_fleet_across_namespaces_matches_the_loopback_run(tmp_path: Path, tag: str) -> None:
     out = tmp_path / "ns"
     res = subprocess.run(
-        [*CLI, "netns", "marine", "--duration", "40", "--out", str(out), "--tag", tag],
+        [*CLI, "netns", "marine", "--duration", "40", "--out", str(out), "--tag", tag,
+         "--rate", "64kbit"],
         capture_output=True,
         text=True,
         timeout=400,
-    )
+    )  # fmt: skip
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     assert "run complete" in res.stdout
     stats = json.loads((out / "netns.json").read_text())["links"]
@@ -50,7 +51,8 @@ def test_a_fleet_across_namespaces_matches_the_loopback_run(tmp_path: Path, tag:
     assert set(stats) == {"plant", *(f"agent{i}" for i in range(6))}
     for name, st in stats.items():
         assert st["rx_bytes"] > 10_000 and st["tx_bytes"] > 10_000, (name, st)
-    assert all("tbf_drops" in stats[f"agent{i}"] for i in range(6))
+    # 64 kbit/s is slow enough that the kernel's shaper holds packets back: it is in effect.
+    assert sum(stats[f"agent{i}"]["tbf_overlimits"] for i in range(6)) > 0
     router_log = (out / "logs" / "router.log").read_text()
     assert f"listening on tcp/{netns.SUBNET}.1:{netns.ROUTER_PORT}" in router_log
     ref = tmp_path / "ref"
