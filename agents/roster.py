@@ -35,6 +35,7 @@ class Roster:
     ids: list[int]
     silent_rounds: int
     active: set[int] = field(init=False)
+    _all: frozenset[int] = field(init=False)
     _names: dict[int, str] = field(init=False)
     _version: int = field(init=False, default=-1)
     _tokens: set[int] = field(init=False)
@@ -42,14 +43,15 @@ class Roster:
     _silent: set[int] = field(init=False, default_factory=set)
 
     def __post_init__(self) -> None:
+        self._all = frozenset(self.ids)
         self._names = {i: keys.member(self.role, i) for i in self.ids}
         self._tokens = set(self.ids)
         self.active = set(self.ids)
         self._misses = dict.fromkeys(self.ids, 0)
 
     @property
-    def inactive(self) -> set[int]:
-        return set(self.ids) - self.active
+    def inactive(self) -> frozenset[int]:
+        return self._all - self.active
 
     def update(self, heard: set[int] | frozenset[int] = frozenset()) -> Change | None:
         """At a step boundary: the change since the last one, if any. `heard` are
