@@ -77,6 +77,8 @@ def fleet_acl(fleet: str, agents: int) -> dict:
             [f"{p}/state/*", f"{p}/status/*", f"{p}/alive/plant/0"],
         ),
         _rule("plant-read", READ, [f"{p}/cmd/*", f"{p}/metrics/*", f"{p}/alive/**"]),
+        # A resumed plant asks the agents for the commands its predecessor may have missed.
+        _rule("plant-ask", ASK, [f"{p}/spline/*"]),
         _rule("observer-publish", PUBLISH, [f"{p}/alive/logger/*"]),
         _rule("observer-read", READ, [f"{p}/**"]),
         # Routing to subscribers is the router's egress: whatever a sender was allowed
@@ -89,7 +91,11 @@ def fleet_acl(fleet: str, agents: int) -> dict:
         {"id": "everyone", "usernames": users(agents)},
     ]
     policies = [
-        {"id": "plant", "rules": ["plant-publish", "plant-read"], "subjects": ["plant"]},
+        {
+            "id": "plant",
+            "rules": ["plant-publish", "plant-read", "plant-ask"],
+            "subjects": ["plant"],
+        },
         {
             "id": "observer",
             "rules": ["observer-publish", "observer-read"],

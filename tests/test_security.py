@@ -200,5 +200,8 @@ def test_a_rejoining_agent_may_ask_for_a_plan_and_answer_only_for_its_own(secure
         (keys.spline("marine", 1), b"agent 1's plan")
     ]
     assert agent0.get(keys.spline("marine", 2), timeout=1.0) == []
+    plant = ZenohBus(_client(port, "plant", creds["plant"]))  # resumed, asking for commands
+    assert [p for _, p in plant.get(keys.spline("marine", 1), timeout=2.0)] == [b"agent 1's plan"]
+    plant.close()
     agent0.close()
     agent1.close()
