@@ -313,9 +313,17 @@ class RunResult:
     attempts: int = 1
 
 
-def run_one(sweep: Sweep, spec: RunSpec, scn: Scenario, folder: Path, ports: Ports) -> RunResult:
+def run_one(
+    sweep: Sweep,
+    spec: RunSpec,
+    scn: Scenario,
+    folder: Path,
+    ports: Ports,
+    control: Control | None = None,
+) -> RunResult:
     """One `flotilla launch`, its log in folder/launch.log, its files beside it."""
     folder.mkdir(parents=True, exist_ok=True)
+    control = control or Control()
     count = scn.vehicles + 2
     attempts = 0
     while True:
@@ -332,7 +340,7 @@ def run_one(sweep: Sweep, spec: RunSpec, scn: Scenario, folder: Path, ports: Por
         (folder / "command.json").write_text(json.dumps(cmd) + "\n")
         t0 = time.monotonic()
         try:
-            status = _attempt(cmd, folder / "launch.log", sweep.timeout)
+            status = _attempt(cmd, folder / "launch.log", sweep.timeout, control)
         finally:
             ports.give_back(base, count)
         # On a shared machine a port can be taken between the check and the listener, and
@@ -340,7 +348,8 @@ def run_one(sweep: Sweep, spec: RunSpec, scn: Scenario, folder: Path, ports: Por
         # run, so it is run again, on other ports (Ctrl-C, SIGINT, is not).
         log_text = (folder / "launch.log").read_text(errors="replace")
         stopped = status == 128 + signal.SIGTERM and _STOPPED in log_text
-        if not (stopped or (status and _IN_USE in log_text)) or attempts > sweep.retries:
+        again = stopped or (status and _IN_USE in log_text)
+        if not again or attempts > sweep.retries or control.stop.is_set():
             break
     res = RunResult(spec, folder, status, time.monotonic() - t0, attempts)
     (folder / "result.json").write_text(
@@ -364,9 +373,43 @@ _STOPPED = "SIGTERM, stopping the fleet"
 _IN_USE = "Address already in use"
 
 
-def _attempt(cmd: list[str], log_path: Path, timeout: float) -> int:
+class Control:
+    """The launchers running now, so that an interrupted sweep stops them all (each stops
+    its fleet on SIGTERM) and starts no more."""
+
+    def __init__(self) -> None:
+        self.stop = threading.Event()
+        self._lock = threading.Lock()
+        self._running: set[subprocess.Popen] = set()
+
+    def start(self, cmd: list[str], log) -> subprocess.Popen | None:
+        with self._lock:
+            if self.stop.is_set():
+                return None
+            proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+            self._running.add(proc)
+            return proc
+
+    def ended(self, proc: subprocess.Popen) -> None:
+        with self._lock:
+            self._running.discard(proc)
+
+    def halt(self) -> None:
+        with self._lock:
+            self.stop.set()
+            for proc in self._running:
+                if proc.poll() is None:
+                    proc.terminate()
+
+
+_NOT_RUN = -2  # the status of a run an interrupted sweep did not start
+
+
+def _attempt(cmd: list[str], log_path: Path, timeout: float, control: Control) -> int:
     with log_path.open("w") as log:
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+        proc = control.start(cmd, log)
+        if proc is None:
+            return _NOT_RUN
         try:
             return proc.wait(timeout)
         except subprocess.TimeoutExpired:
@@ -377,6 +420,8 @@ def _attempt(cmd: list[str], log_path: Path, timeout: float) -> int:
                 proc.kill()
                 proc.wait()
             return 124
+        finally:
+            control.ended(proc)
 
 
 class Progress:
@@ -413,13 +458,37 @@ def run_sweep(
     ports = Ports()
     sys.stderr.write(f"flotilla experiment: {sweep.name}: {len(specs)} runs, {jobs} at a time\n")
 
+    control = Control()
+
     def one(k: int) -> RunResult:
-        res = run_one(sweep, specs[k], scns[k], out / f"run{k:03d}", ports)
-        progress.finished(res, on_done(res) if on_done else "")
+        res = run_one(sweep, specs[k], scns[k], out / f"run{k:03d}", ports, control)
+        if res.status != _NOT_RUN:
+            progress.finished(res, on_done(res) if on_done else "")
         return res
 
-    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-        return list(pool.map(one, range(len(specs))))
+    def on_signal(signum, frame) -> None:
+        control.halt()
+
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+            results = list(pool.map(one, range(len(specs))))
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if control.stop.is_set():
+        raise Interrupted(results)
+    return results
+
+
+class Interrupted(Exception):  # noqa: N818 (not an error: the user asked for it)
+    """A sweep stopped by SIGINT or SIGTERM, with what it had done."""
+
+    def __init__(self, results: list[RunResult]) -> None:
+        super().__init__("interrupted")
+        self.results = results
 
 
 def main(sweep_file: str | Path, out: Path | None, jobs: int, remeasure: bool = False) -> int:
@@ -448,7 +517,14 @@ def main(sweep_file: str | Path, out: Path | None, jobs: int, remeasure: bool = 
         err = row["path_error_rms"]
         return "" if math.isnan(err) else f", path-error RMS {err:.2e} m"
 
-    results = run_sweep(sweep, out, jobs, note)
+    try:
+        results = run_sweep(sweep, out, jobs, note)
+    except Interrupted as e:
+        done = [r for r in e.results if r.status != _NOT_RUN and r.spec.index in rows]
+        print(f"flotilla experiment: interrupted after {len(done)} runs", file=sys.stderr)
+        if done:
+            _report(sweep, done, [rows[r.spec.index] for r in done], out)
+        return 130
     return _report(sweep, results, [rows[r.spec.index] for r in results], out)
 
 
