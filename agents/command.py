@@ -2,9 +2,9 @@
 
 The autopilot flies a clamped uniform B-spline on [0, T] whatever the controller
 optimises: with `horizon.parametrisation = "spline"` it is the very spline of the
-local problem (§3.1); with "collocation" it is the quadratic spline with a knot at
-every sample, which is exactly the trajectory of the sampled problem (ÿ constant
-between samples, agents.collocation).
+local problem (§3.1); with "collocation" it is the spline with a knot at every
+sample that the sampled plan defines (agents.sampled): quadratic for the marine
+vehicle (ÿ constant between samples), linear for the unicycle's y = [ū1, z].
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ def samples(h: HorizonConfig) -> int:
     return round(h.T / h.dt)
 
 
-def command_basis(h: HorizonConfig) -> Basis:
+def command_basis(h: HorizonConfig, vehicle: str) -> Basis:
     """The basis of the command's y and s coefficients."""
     if h.parametrisation == "collocation":
-        return Basis.clamped_uniform(h.T, samples(h), 2)
+        return Basis.clamped_uniform(h.T, samples(h), 2 if vehicle == "marine" else 1)
     return Basis.clamped_uniform(h.T, h.breakpoints - 1, h.degree)

@@ -145,8 +145,12 @@ class _PlanPoints:
         h = scn.horizon
         tau = np.linspace(0.0, h.T, _PLAN_POINTS)
         self.marine = scn.run.vehicle == "marine"
-        if self.marine:
-            self._E = command_basis(h).matrix(tau)
+        # A sampled unicycle plan (agents.sampled) is piecewise linear in [ū1, z]: its
+        # position is integrated here, by the trapezoidal rule on the plotted points.
+        self._sampled = not self.marine and h.parametrisation == "collocation"
+        if self.marine or self._sampled:
+            self._E = command_basis(h, scn.run.vehicle).matrix(tau)
+            self._dtau = np.diff(tau)[:, None]
         else:
             # The unicycle's position is a nonlinear function of its flat outputs: build
             # the CasADi graph once, here, before any thread runs (graphs are not
@@ -157,7 +161,15 @@ class _PlanPoints:
 
     def __call__(self, msg: CmdMsg) -> np.ndarray:
         Y = msg.y.T
-        local = self._E @ Y if self.marine else np.asarray(self._position(Y))
+        if self.marine:
+            local = self._E @ Y
+        elif self._sampled:
+            u, z = (self._E @ Y).T
+            v = np.column_stack([u * (1 - z**2), 2 * u * z])  # (40a,b)
+            steps = self._dtau * (v[1:] + v[:-1]) / 2
+            local = np.vstack([np.zeros(2), np.cumsum(steps, axis=0)])
+        else:
+            local = np.asarray(self._position(Y))
         theta = float(msg.frame[2])
         c, s = math.cos(theta), math.sin(theta)
         return msg.frame[:2] + local @ np.array([[c, s], [-s, c]])
@@ -173,7 +185,7 @@ class StepLogger:
         self.marine = scn.run.vehicle == "marine"
         self.fleet = Fleet(scn)
         h = scn.horizon
-        self.basis = command_basis(h)  # the spline the plans carry
+        self.basis = command_basis(h, scn.run.vehicle)  # the spline the plans carry
         self.plan_points = _PlanPoints(scn)
         if self.marine:
             self._L, self._current = scn.marine.L, np.asarray(scn.marine.current, float)

@@ -40,7 +40,7 @@ class PlantCore:
     def __init__(self, scn: Scenario) -> None:
         self.scn = scn
         h = scn.horizon
-        self.basis = command_basis(h)  # the spline every command carries
+        self.basis = command_basis(h, scn.run.vehicle)  # the spline every command carries
         self.dt, self.n_sub = h.dt, scn.substeps
         self.h = self.dt / self.n_sub
         self.marine = scn.run.vehicle == "marine"

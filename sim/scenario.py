@@ -375,11 +375,6 @@ def check(s: Scenario) -> None:
     )
     if h.parametrisation == "collocation":
         need(
-            s.run.vehicle == "marine",
-            "horizon.parametrisation",
-            "collocation is implemented for the marine vehicle only",
-        )
-        need(
             abs(h.T / h.dt - round(h.T / h.dt)) < 1e-9,
             "horizon.dt",
             f"must divide horizon.T = {h.T} for collocation (samples every dt)",

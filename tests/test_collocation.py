@@ -10,9 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.collocation import CollocationProblem, _shift_s, _shift_y
+from agents.collocation import CollocationProblem
 from agents.command import command_basis
+from agents.flat import Frame
 from agents.process import make_core
+from agents.sampled import Grid, SampledMarine, shift_samples
 from net.codec import Decoder, encode
 from net.keys import admm
 from net.messages import AdmmMsg
@@ -34,6 +36,7 @@ def _path_error(out: Path) -> tuple[np.ndarray, np.ndarray]:
         (["horizon.parametrisation=bspline"], r"horizon\.parametrisation"),
         (["horizon.parametrisation=3"], r"horizon\.parametrisation"),
         ([*COLLOCATION, "horizon.dt=0.3"], r"horizon\.dt"),
+        (["horizon.parametrization=collocation"], r"horizon\.parametrization: unknown key"),
     ],
 )
 def test_bad_keys_are_rejected(overrides: list[str], field: str) -> None:
@@ -41,9 +44,24 @@ def test_bad_keys_are_rejected(overrides: list[str], field: str) -> None:
         load("marine", overrides)
 
 
-def test_collocation_is_marine_only() -> None:
-    with pytest.raises(ScenarioError, match=r"horizon\.parametrisation"):
-        load("unicycle", COLLOCATION)
+def test_a_sampled_unicycle_plan_in_another_frame() -> None:
+    """Reframing keeps the world's positions, speeds and headings, and the degree-1
+    command is the samples themselves."""
+    scn = load("unicycle", [*COLLOCATION, "horizon.dt=0.5"])
+    prob = CollocationProblem(scn.controller)
+    model, n = prob.flat, prob.layout.n
+    rng = np.random.default_rng(1)
+    Y = np.vstack([rng.uniform(0.2, 1.0, (n, 2)) * [1.0, 0.3], rng.normal(size=(n, 2))])
+    old, new = Frame(np.array([1.0, 2.0]), 0.3), Frame(np.array([-4.0, 0.5]), -1.1)
+    Z = model.reframe(Y, old, new)
+    assert np.allclose(old.to_world(Y[n:]), new.to_world(Z[n:]))
+    speed = lambda A: A[:n, 0] * (1 + A[:n, 1] ** 2)  # noqa: E731
+    heading = lambda A, f: 2 * np.arctan(A[:n, 1]) + f.theta  # noqa: E731
+    assert np.allclose(speed(Y), speed(Z))
+    assert np.allclose(heading(Y, old), heading(Z, new))
+    Yc, Sc = prob.command(Y, prob.s_nodes)
+    assert np.array_equal(Yc, Y[:n]) and np.array_equal(Sc, prob.s_nodes)
+    assert prob.command_degree == command_basis(scn.horizon, "unicycle").degree == 1
 
 
 def test_the_command_spline_is_the_sampled_trajectory() -> None:
@@ -61,7 +79,7 @@ def test_the_command_spline_is_the_sampled_trajectory() -> None:
         v[k + 1] = v[k] + dt * u[k]
     s = 3.0 + 0.9 * prob.s_nodes
     Yc, Sc = prob.command(np.vstack([y, v]), s)
-    basis = command_basis(scn.horizon)
+    basis = command_basis(scn.horizon, "marine")
     tau = prob.s_nodes
     assert np.allclose(basis.matrix(tau) @ Yc, y, atol=1e-9)
     assert np.allclose(basis.matrix(tau, 1) @ Yc, v, atol=1e-9)
@@ -74,10 +92,10 @@ def test_the_command_spline_is_the_sampled_trajectory() -> None:
 def test_warm_start_shift_is_exact_on_affine_samples() -> None:
     n, dt = 11, 0.5
     tau = dt * np.arange(n)
-    assert np.allclose(_shift_s(n) @ (2.0 + 3.0 * tau), 2.0 + 3.0 * (tau + dt))
+    assert np.allclose(shift_samples(n) @ (2.0 + 3.0 * tau), 2.0 + 3.0 * (tau + dt))
     y = np.column_stack([1.0 + 0.4 * tau, -2.0 * tau])
     Y = np.vstack([y, np.tile([0.4, -2.0], (n, 1))])
-    shifted = _shift_y(n, dt) @ Y
+    shifted = SampledMarine(Grid(tau), load("marine").marine).shift_y @ Y
     assert np.allclose(shifted[:n], np.column_stack([1.0 + 0.4 * (tau + dt), -2.0 * (tau + dt)]))
     assert np.allclose(shifted[n:], Y[n:])
 
@@ -149,3 +167,13 @@ def test_collocation_converges_at_a_tenth_of_a_second(tmp_path) -> None:
     assert err[0].max() > 5.0
     assert err[t >= 10].max() <= 0.05
     assert report.summary["fleet"]["fallbacks"] == 0
+
+
+def test_collocation_unicycle_converges_within_its_input_bounds(tmp_path) -> None:
+    """ΔT = 0.5 s, 101 samples; (41) is imposed at the samples and midpoints only, so
+    the plant's inputs may leave their bounds by IPOPT's tolerance."""
+    scn = load("unicycle", [*COLLOCATION, "horizon.dt=0.5"])
+    report = run_shells(scn, 200, tmp_path)
+    t, err = _path_error(tmp_path)
+    assert err[t >= 60].max() <= 0.05
+    assert max(a["max_input_violation"] for a in report.summary["agents"]) <= 1e-6
