@@ -31,7 +31,7 @@ from agents.roster import Roster, release_the_dead, warn_if_split
 from net import keys
 from net.barrier import NeighbourBarrier
 from net.bus import Bus
-from net.codec import Decoder, Rejected, encode, receive
+from net.codec import WIRE_DTYPES, Decoder, Rejected, encode, receive
 from net.drops import DropCounter
 from net.link import LinkConfig, LinkEmulator, link_seed, lockstep_fate
 from net.membership import Membership
@@ -150,10 +150,12 @@ def run_agent(
     timing: AgentTiming,
     gate: AbstractContextManager | None = None,
     emulation: LinkEmulation | None = None,
+    encoding: str = "f64",
 ) -> int:
     """Run the agent until the plant's last step; returns the exit status. `gate` is
     held while the core computes: agents sharing one process (and one interpreter lock)
-    take turns, so each one's solve time is its own."""
+    take turns, so each one's solve time is its own. `encoding` is how the ADMM packets'
+    floats travel (network.encoding)."""
     gate = gate or nullcontext()
     cfg, agent, nbrs = core.cfg, core.agent, core.neighbours
     n = core.problem.layout.n  # entries of s_i, so of every ADMM packet
@@ -221,7 +223,8 @@ def run_agent(
     h = cfg.horizon
     mem, last, status = None, -1, 0
     admm_keys = {j: keys.admm(fleet, agent, j) for j in nbrs}
-    cmd_key, plan_key = keys.cmd(fleet, agent), keys.plan(fleet, agent)
+    wire = WIRE_DTYPES[encoding]
+    cmd_key = keys.cmd(fleet, agent)
     metrics_key = keys.metrics(fleet, agent)
     while True:
         # The first state may be of any step: an agent can join a running fleet.
@@ -242,7 +245,8 @@ def run_agent(
             for j in sorted(change.back):
                 log.info("agent %d: neighbour %d is back", agent, j)
             barrier.expect(roster.active)
-        graph.check(roster.silent())
+        silent = roster.silent()
+        graph.check(silent)
         if mem is None:
             S = None if k == 0 else _neighbour_spline(bus, core, fleet, roster.active, msg.t, rx)
             if S is None and k > 0:
@@ -268,13 +272,20 @@ def run_agent(
             solve_ms += out.solve_ms
             if r == rounds - 1:
                 cmd = encode(plan_to_msg(out.plan, agent, core.problem.command_degree, h.T))
+                # The logger subscribes to the commands as well: one put serves both.
                 bus.publish(cmd_key, cmd)
-                bus.publish(plan_key, cmd)
                 latest["plan"] = cmd
             for j, w in out.outbox.items():
-                packet = encode(AdmmMsg(k, r, agent, j, w))
+                packet = encode(AdmmMsg(k, r, agent, j, w), wire)
                 bus.publish(admm_keys[j], packet)
                 sent += len(packet)
+            # A silent neighbour whose process is alive must be able to hear us, or two
+            # that lost each other would wait for each other for ever. It gets ρ s, the
+            # packet of a z at consensus, where it starts again with us (with_neighbours).
+            for j in silent - roster.inactive_tokens:
+                probe = encode(AdmmMsg(k, r, agent, j, cfg.admm.rho * out.memory.S), wire)
+                bus.publish(admm_keys[j], probe)
+                sent += len(probe)
             t0 = time.perf_counter()
             got = {j: w for j, w in barrier.wait(k, r).items() if w is not None}
             roster.record(got)

@@ -53,6 +53,11 @@ class Roster:
     def inactive(self) -> frozenset[int]:
         return self._all - self.active
 
+    @property
+    def inactive_tokens(self) -> frozenset[int]:
+        """Peers whose process is gone (no liveliness token), silent or not."""
+        return self._all - self._tokens
+
     def update(self, heard: set[int] | frozenset[int] = frozenset()) -> Change | None:
         """At a step boundary: the change since the last one, if any. `heard` are
         inactive peers that sent something (see NeighbourBarrier.heard)."""

@@ -27,10 +27,13 @@ from net.messages import (
 )
 from net.rejected import Rejected
 
-__all__ = ["Decoder", "Rejected", "encode", "receive"]
+__all__ = ["WIRE_DTYPES", "Decoder", "Rejected", "encode", "receive"]
 
 _ARRAY = np.ndarray
 _WIRE_DTYPE = np.dtype("<f8")
+# A sender may put float arrays on the wire in single precision (network.encoding) where
+# bytes are dear; the receiver tells them apart by size, as it knows every shape.
+WIRE_DTYPES = {"f64": _WIRE_DTYPE, "f32": np.dtype("<f4")}
 # Slack above the largest array payload for header, keys and shapes; a real command
 # packet has about 80 bytes of them.
 _HEADER_ALLOWANCE = 256
@@ -120,13 +123,11 @@ _STATUS = _Schema(
     ("vehicle",),
 )
 _BY_CLASS = {s.cls: s for s in (_STATE, _ADMM, _CMD, _METRICS, _STATUS)}
-# A plan for the logger is the same spline the plant gets as a command, and so is the
-# last plan an agent hands to a neighbour that rejoins.
+# The last plan an agent hands to a neighbour that rejoins is the command it sent.
 _BY_KIND = {
     keys.Kind.STATE: _STATE,
     keys.Kind.ADMM: _ADMM,
     keys.Kind.CMD: _CMD,
-    keys.Kind.PLAN: _CMD,
     keys.Kind.METRICS: _METRICS,
     keys.Kind.SPLINE: _CMD,
     keys.Kind.STATUS: _STATUS,
@@ -138,13 +139,14 @@ _TO_WIRE: dict[type, Callable[[object], object]] = {
 }
 
 
-def encode(msg: Message) -> bytes:
+def encode(msg: Message, wire: np.dtype = _WIRE_DTYPE) -> bytes:
+    """The packet of `msg`, its float arrays as `wire` (one of WIRE_DTYPES)."""
     schema = _BY_CLASS[type(msg)]
     out: dict[str, object] = {"v": SCHEMA_VERSION, "T": schema.tag}
     for f in schema.fields:
         value = getattr(msg, f.attr)
         if f.kind is _ARRAY:
-            a = np.ascontiguousarray(value, dtype=_WIRE_DTYPE)
+            a = np.ascontiguousarray(value, dtype=wire)
             out[f.wire] = a.tobytes()
             out[f.wire + "s"] = list(a.shape)
         else:
@@ -161,6 +163,7 @@ class Decoder:
             raise ValueError("n_q, n and n_x must be positive")
         self.n = n
         self._shapes = {"x": (n_x,), "w": (n,), "y": (n_q, n), "s": (n,), "frame": (3,)}
+        self._by_size = {float(d.itemsize): d for d in WIRE_DTYPES.values()}
         biggest_array = _WIRE_DTYPE.itemsize * max(n_q * n, n_x)
         self.max_packet = _HEADER_ALLOWANCE + _WIRE_DTYPE.itemsize * max(n_q * n + n + 3, n_x)
         # Bounds that msgpack enforces while parsing, before it allocates anything.
@@ -239,10 +242,11 @@ class Decoder:
         expected = self._shapes[f.attr]
         if tuple(shape) != expected:
             raise Rejected("shape", f"{f.attr} is {tuple(shape)}, expected {expected}")
-        if len(data) != _WIRE_DTYPE.itemsize * math.prod(expected):
+        wire = self._by_size.get(len(data) / math.prod(expected))
+        if wire is None:
             raise Rejected("shape", f"{f.attr} has {len(data)} bytes for shape {expected}")
         # A native-order copy: writable, and independent of the received buffer.
-        a = np.frombuffer(data, dtype=_WIRE_DTYPE).reshape(expected).astype(np.float64)
+        a = np.frombuffer(data, dtype=wire).reshape(expected).astype(np.float64)
         if not np.isfinite(a).all():
             raise Rejected("nonfinite", f"{f.attr} has NaN or inf")
         return a

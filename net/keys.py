@@ -24,8 +24,7 @@ _ID = re.compile(r"0|[1-9][0-9]{0,8}")
 class Kind(StrEnum):
     STATE = "state"  # plant → agent i
     ADMM = "admm"  # agent i → agent j
-    CMD = "cmd"  # agent i → plant
-    PLAN = "plan"  # agent i → logger
+    CMD = "cmd"  # agent i → plant (and the logger)
     METRICS = "metrics"  # agent i → logger
     ALIVE = "alive"  # liveliness token of a role's process i
     SPLINE = "spline"  # agent i's queryable: its last plan, for a neighbour that rejoins
@@ -37,7 +36,6 @@ _ARITY = {
     Kind.STATE: 1,
     Kind.ADMM: 2,
     Kind.CMD: 1,
-    Kind.PLAN: 1,
     Kind.METRICS: 1,
     Kind.ALIVE: 1,
     Kind.SPLINE: 1,
@@ -91,10 +89,6 @@ def admm_inbox(fleet: str, j: int) -> str:
 
 def cmd(fleet: str, i: int) -> str:
     return f"{prefix(fleet)}/{Kind.CMD}/{_id(i)}"
-
-
-def plan(fleet: str, i: int) -> str:
-    return f"{prefix(fleet)}/{Kind.PLAN}/{_id(i)}"
 
 
 def metrics(fleet: str, i: int) -> str:

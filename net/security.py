@@ -112,7 +112,6 @@ def fleet_acl(fleet: str, agents: int) -> dict:
                 [
                     f"{p}/admm/{i}/*",
                     f"{p}/cmd/{i}",
-                    f"{p}/plan/{i}",
                     f"{p}/metrics/{i}",
                     f"{p}/alive/agent/{i}",
                 ],

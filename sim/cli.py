@@ -357,6 +357,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
             n_x,
             timing,
             emulation=link_emulation(scn),
+            encoding=scn.network.encoding,
         )
     finally:
         bus.close()

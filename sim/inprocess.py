@@ -40,7 +40,16 @@ def run_shells(
         bus = MemoryBus(hub)
         try:
             status[f"agent {i}"] = run_agent(
-                cores[i], bus, scn.run.fleet, steps, scn.run.s_init, n_x, timing, gate, emulation
+                cores[i],
+                bus,
+                scn.run.fleet,
+                steps,
+                scn.run.s_init,
+                n_x,
+                timing,
+                gate,
+                emulation,
+                encoding=net.encoding,
             )
         finally:
             bus.close()

@@ -1,8 +1,9 @@
 """`flotilla logger`: a watcher of one fleet that records its run in Rerun.
 
-The logger only subscribes (to `state/*`, `plan/*` and `metrics/*`, not to the ADMM
-traffic) and declares `alive/logger/0`, for which nobody waits, so it can come and go
-without the fleet noticing. The bus callbacks only queue the raw packets: the fleet's
+The logger only subscribes (to `state/*`, `cmd/*`, `metrics/*` and `status/*`, not to
+the ADMM traffic: the plans it draws are the commands the plant flies) and declares
+`alive/logger/0`, for which nobody waits, so it can come and go without the fleet
+noticing. The bus callbacks only queue the raw packets: the fleet's
 publishers block on congestion, so a callback that waited for a viewer or a disk would
 slow the run. One worker thread decodes, assembles and logs.
 
@@ -391,7 +392,7 @@ class FleetLogger:
         prefix = keys.prefix(self.fleet)
         self._worker = threading.Thread(target=self._work, name="flotilla-logger", daemon=True)
         self._worker.start()
-        for kind in (keys.Kind.STATE, keys.Kind.PLAN, keys.Kind.METRICS, keys.Kind.STATUS):
+        for kind in (keys.Kind.STATE, keys.Kind.CMD, keys.Kind.METRICS, keys.Kind.STATUS):
             self._handles.append(bus.subscribe(f"{prefix}/{kind}/*", self._enqueue))
         self._handles.append(bus.watch_alive(keys.alive(self.fleet, "plant", 0), self._on_plant))
         self._handles.append(bus.declare_alive(keys.alive(self.fleet, "logger", 0)))

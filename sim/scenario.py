@@ -31,6 +31,7 @@ from agents.config import (
 )
 from agents.formation import edges, offsets
 from agents.paths import make_path
+from net.codec import WIRE_DTYPES
 from net.link import LinkConfig
 from net.security import read_credentials, users
 
@@ -112,6 +113,9 @@ class NetworkConfig:
     # wall clock) for a plant that has gone to come back.
     silent_rounds: int = 20
     plant_timeout: float = 120.0
+    # The ADMM packets' coefficients on the wire: f64, or f32 for slow links (an acoustic
+    # modem): 85 bytes a packet instead of 137, and s agrees to float32's 1e-7 relative.
+    encoding: str = "f64"
 
 
 @dataclass(frozen=True)
@@ -434,6 +438,7 @@ def check(s: Scenario) -> None:
     )
     need(net.lockstep_timeout > 0, "network.lockstep_timeout", "must be positive")
     need(0 < net.realtime_fraction < 1, "network.realtime_fraction", "must lie in (0, 1)")
+    need(net.encoding in WIRE_DTYPES, "network.encoding", f"must be one of {sorted(WIRE_DTYPES)}")
     need(net.startup_timeout > 0, "network.startup_timeout", "must be positive")
     need(net.silent_rounds >= 1, "network.silent_rounds", "must be at least 1")
     need(net.plant_timeout > 0, "network.plant_timeout", "must be positive")

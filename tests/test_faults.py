@@ -214,6 +214,22 @@ def test_a_lossy_spell_on_one_link_passes(tmp_path: Path) -> None:
     assert worst <= 0.05
 
 
+def test_two_neighbours_that_lost_each_other_meet_again(caplog, tmp_path: Path) -> None:
+    # Both directions of 0 ↔ 1 dead from 20 s to 50 s: each takes the other for silent
+    # after network.silent_rounds and stops its ADMM with it, but still tells it ρ s, so
+    # once the link is back each hears the other and takes it back.
+    cut = "{sender=%d, receiver=%d, loss=1.0, after=20.0, until=50.0}"
+    spell = f"links.overrides=[{cut % (0, 1)}, {cut % (1, 0)}]"
+    scn = load("marine", [spell, "network.silent_rounds=10"])
+    with caplog.at_level("INFO", logger="flotilla.agent"):
+        run_shells(scn, 90, tmp_path / "run")
+    text = caplog.text
+    assert "agent 0: neighbour 1 is gone" in text and "agent 1: neighbour 0 is gone" in text
+    assert "agent 0: neighbour 1 is back" in text and "agent 1: neighbour 0 is back" in text
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    print("s-spread after 60 s:", summary["fleet"]["max_consensus_spread_after_60s"])
+
+
 def test_a_killed_plant_is_restarted_and_the_run_finishes(tmp_path: Path) -> None:
     port = free_port_base(8)
     fleet, watch = Fleet(tmp_path, port, 120.0), StepWatch(port)
@@ -371,7 +387,7 @@ def test_the_logger_shows_a_holding_vehicle_and_logs_every_step(tmp_path: Path) 
             if i != 3 or k == 0:  # agent 3 is gone after step 0
                 y = np.repeat(X[i, :2, None], 13, axis=1)
                 msg = CmdMsg(k, float(k), i, 3, 50.0, y, np.full(13, k), np.zeros(3), False)
-                bus.publish(keys.plan("marine", i), encode(msg))
+                bus.publish(keys.cmd("marine", i), encode(msg))
         if k in (1, 2):
             bus.publish(keys.status("marine", 3), encode(StatusMsg(k, 3, True)))
         if k == 3:

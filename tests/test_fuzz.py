@@ -28,7 +28,7 @@ KEYS = [
     keys.state(FLEET, 1),
     keys.admm(FLEET, 1, 2),
     keys.cmd(FLEET, 3),
-    keys.plan(FLEET, 3),
+    keys.spline(FLEET, 3),
     keys.metrics(FLEET, 0),
     f"flotilla/{FLEET}/admm/x/2",
     f"flotilla/{FLEET}/bogus/1",

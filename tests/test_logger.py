@@ -190,7 +190,7 @@ def test_bad_packets_are_dropped_and_gaps_fallbacks_drops_reported(tmp_path: Pat
     def plan(k: int, i: int, fallback: bool = False, degree: int = 3) -> None:
         y = np.repeat(X[i, :2, None], n, axis=1)
         msg = CmdMsg(k, float(k), i, degree, 50.0, y, np.full(n, k), np.zeros(3), fallback)
-        bus.publish(keys.plan("marine", i), encode(msg))
+        bus.publish(keys.cmd("marine", i), encode(msg))
 
     def metrics(k: int, dropped: int = 0) -> None:
         for i in range(N):

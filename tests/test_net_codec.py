@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from net import keys
-from net.codec import Decoder, Rejected, encode
+from net.codec import WIRE_DTYPES, Decoder, Rejected, encode
 from net.messages import SCHEMA_VERSION, AdmmMsg, CmdMsg, MetricsMsg, StateMsg
 
 N_Q, N, N_X = 2, 13, 6
@@ -71,9 +71,9 @@ def test_admm_round_trip_is_bit_exact_and_writable():
     got.w[0] = 5.0  # the receiver may update in place
 
 
-def test_cmd_round_trip_on_cmd_and_plan_keys():
+def test_cmd_round_trip_on_cmd_and_spline_keys():
     msg = cmd_msg()
-    for key in (keys.cmd(F, 3), keys.plan(F, 3)):
+    for key in (keys.cmd(F, 3), keys.spline(F, 3)):
         got = decoder().decode(key, encode(msg), current_step=0)
         assert isinstance(got, CmdMsg)
         assert (got.step, got.t0, got.sender, got.degree, got.horizon, got.fallback) == (
@@ -127,6 +127,20 @@ def test_admm_packet_fits_160_bytes():
     print(f"ADMM packet, 13 coefficients: {len(typical)} bytes typical, {len(extreme)} extreme")
     assert len(typical) <= 160
     assert len(extreme) <= 160
+
+
+def test_single_precision_packets_are_smaller_and_decode_to_the_rounded_values():
+    msg = admm_msg(step=100_000)
+    double, single = encode(msg), encode(msg, WIRE_DTYPES["f32"])
+    assert len(single) == len(double) - 4 * N
+    print(f"ADMM packet: {len(double)} bytes in f64, {len(single)} in f32")
+    got = decoder().decode(keys.admm(F, 1, 2), single, current_step=0)
+    assert got.w.dtype == np.float64
+    assert np.array_equal(got.w, msg.w.astype(np.float32).astype(np.float64))
+    odd = msgpack.unpackb(double)
+    odd["w"] = odd["w"][: 6 * N]  # 6 bytes a number: neither precision
+    with pytest.raises(Rejected, match="bytes for shape"):
+        decoder().decode(keys.admm(F, 1, 2), msgpack.packb(odd), current_step=0)
 
 
 def test_encode_refuses_a_fractional_step():

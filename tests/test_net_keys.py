@@ -11,7 +11,6 @@ def test_builders_follow_the_layout():
     assert keys.admm("f1", 0, 5) == "flotilla/f1/admm/0/5"
     assert keys.admm_inbox("f1", 5) == "flotilla/f1/admm/*/5"
     assert keys.cmd("f1", 2) == "flotilla/f1/cmd/2"
-    assert keys.plan("f1", 2) == "flotilla/f1/plan/2"
     assert keys.metrics("f1", 2) == "flotilla/f1/metrics/2"
     assert keys.alive("f1", "plant", 0) == "flotilla/f1/alive/plant/0"
     assert keys.alive_all("f1") == "flotilla/f1/alive/**"
@@ -26,7 +25,7 @@ def test_builders_follow_the_layout():
         (keys.state("a", 7), ParsedKey("a", Kind.STATE, (7,))),
         (keys.admm("a", 1, 2), ParsedKey("a", Kind.ADMM, (1, 2))),
         (keys.cmd("a-b.c_d", 0), ParsedKey("a-b.c_d", Kind.CMD, (0,))),
-        (keys.plan("a", 10), ParsedKey("a", Kind.PLAN, (10,))),
+        (keys.spline("a", 10), ParsedKey("a", Kind.SPLINE, (10,))),
         (keys.metrics("a", 5), ParsedKey("a", Kind.METRICS, (5,))),
         (keys.alive("a", "logger", 0), ParsedKey("a", Kind.ALIVE, (0,), "logger")),
     ],

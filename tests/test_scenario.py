@@ -56,6 +56,7 @@ def test_override_sets_a_dotted_key() -> None:
         (["initial.headings=[0.0]"], "initial.headings"),
         (["run.vehicle=boat"], "run.vehicle"),
         (["solver.plugin=magic"], "solver.plugin"),
+        (["network.encoding=f16"], "network.encoding: must be one of ['f32', 'f64']"),
         (["lauv.m11=-1.0"], "lauv"),
         (["unicycle.u1_min=3.0"], "unicycle.u1_min"),
         (["noequals"], "expected key=value"),
