@@ -39,6 +39,7 @@ class NeighbourBarrier(Generic[P]):
         self._cond = threading.Condition()
         self._pending: dict[Tag, dict[int, P]] = {}
         self._done: Tag | None = None  # the last tag waited for
+        self._waiting: Tag | None = None  # the tag a wait is blocked on
         self._expected = self.neighbours  # those a wait waits for
         self._heard: set[int] = set()  # unexpected neighbours that sent something
 
@@ -78,7 +79,10 @@ class NeighbourBarrier(Generic[P]):
                 self._pending.setdefault(tag, {})[sender] = payload
                 if sender not in self._expected:
                     self._heard.add(sender)
-                self._cond.notify_all()
+                # Wake the waiter once, when its round is complete: a wake-up costs the
+                # waiting thread the interpreter lock on a hot path, for nothing.
+                if tag == self._waiting and self._expected <= self._pending[tag].keys():
+                    self._cond.notify_all()
                 return True
         self.drops.count(reason, detail)
         return False
@@ -94,11 +98,13 @@ class NeighbourBarrier(Generic[P]):
             skipped = [(t, s) for t in sorted(self._pending) if t < tag for s in self._pending[t]]
             for t, _ in skipped:
                 self._pending.pop(t, None)
+            self._waiting = tag
             while not self._expected <= self._pending.get(tag, {}).keys():
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     break
                 self._cond.wait(remaining)
+            self._waiting = None
             got = self._pending.pop(tag, {})
             self._done = tag
             expected = self._expected

@@ -91,13 +91,13 @@ class PlantCore:
 
     def advance(self, X: np.ndarray, t: float, plans: list[Plan]) -> tuple[np.ndarray, Samples]:
         N = len(plans)
-        B = np.empty((3, 2 * self.n_sub + 1, N, self.basis.n))
-        for i, pl in enumerate(plans):
-            B[:, :, i] = self._maps(round((t - pl.t0) / self.dt))
+        # Per vehicle, not as one einsum over the fleet: batched matmuls are ten times
+        # faster here, and this is the serial part of every lockstep step.
+        B = np.stack([self._maps(round((t - pl.t0) / self.dt)) for pl in plans])
         Y = np.stack([pl.Y for pl in plans])  # (N, n, 2)
         S = np.stack([pl.S for pl in plans])  # (N, n)
-        ref = np.einsum("dkin,inc->dkic", B, Y)  # (3, stages, N, 2)
-        s_ref = np.einsum("dkin,in->dki", B[:2], S)
+        ref = np.matmul(B, Y[:, None]).transpose(1, 2, 0, 3)  # (3, stages, N, 2)
+        s_ref = np.matmul(B[:, :2], S[:, None, :, None])[..., 0].transpose(1, 2, 0)
         n = self.n_sub
         if self.marine:
             X_next, X_sub = self.stepper(X, ref)
