@@ -82,18 +82,24 @@ def test_the_router_drops_what_a_process_may_not_publish(secure) -> None:
     agent1.close()
 
 
-def test_a_secure_run_is_the_normal_run(secure, tmp_path: Path) -> None:
-    _, overrides, _, _ = secure
-    args = ["marine", "--duration", "30", "--lockstep", "--out", str(tmp_path / "run")]
+def launch_matches_the_normal_run(overrides: list[str], steps: int, out: Path) -> dict:
+    """Launch `steps` steps of marine (dt = 1 s) in lockstep with `overrides`; its q must
+    equal the plain in-process run's. Returns the launched run's summary."""
+    args = ["marine", "--duration", str(steps), "--lockstep", "--out", str(out / "run")]
     for o in overrides:
         args += ["--set", o]
     res = subprocess.run([*CLI, "launch", *args], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout[-3000:]
-    run_shells(load("marine"), 30, tmp_path / "ref")
-    q = np.load(tmp_path / "run" / "timeseries.npz")["q"]
-    q_ref = np.load(tmp_path / "ref" / "timeseries.npz")["q"]
+    run_shells(load("marine"), steps, out / "ref")
+    q = np.load(out / "run" / "timeseries.npz")["q"]
+    q_ref = np.load(out / "ref" / "timeseries.npz")["q"]
     assert np.abs(q - q_ref).max() <= 1e-9
-    assert json.loads((tmp_path / "run" / "summary.json").read_text())["fleet"]["fallbacks"] == 0
+    return json.loads((out / "run" / "summary.json").read_text())
+
+
+def test_a_secure_run_is_the_normal_run(secure, tmp_path: Path) -> None:
+    summary = launch_matches_the_normal_run(secure[1], 30, tmp_path)
+    assert summary["fleet"]["fallbacks"] == 0
 
 
 def test_secure_mode_needs_a_router_and_every_password(tmp_path: Path) -> None:
@@ -163,16 +169,7 @@ def test_tls_admits_only_clients_that_trust_the_fleet_ca(secure_tls, tmp_path: P
 
 
 def test_a_secure_run_over_tls_is_the_normal_run(secure_tls, tmp_path: Path) -> None:
-    overrides = secure_tls[0]
-    args = ["marine", "--duration", "20", "--lockstep", "--out", str(tmp_path / "run")]
-    for o in overrides:
-        args += ["--set", o]
-    res = subprocess.run([*CLI, "launch", *args], capture_output=True, text=True, timeout=300)
-    assert res.returncode == 0, res.stdout[-3000:]
-    run_shells(load("marine"), 20, tmp_path / "ref")
-    q = np.load(tmp_path / "run" / "timeseries.npz")["q"]
-    q_ref = np.load(tmp_path / "ref" / "timeseries.npz")["q"]
-    assert np.abs(q - q_ref).max() <= 1e-9
+    launch_matches_the_normal_run(secure_tls[0], 20, tmp_path)
 
 
 def test_tls_needs_tls_endpoints_and_the_ca_file(tmp_path: Path) -> None:
