@@ -56,7 +56,7 @@ class StepOut:
     memory: Memory
     plan: Plan
     outbox: dict[int, np.ndarray]
-    solve_ms: float
+    solve_ms: float  # CPU time of the solve, in the solving thread
     fallback: bool
     iterations: int
     status: str
@@ -166,9 +166,12 @@ class AgentCore:
         ubx[L.n_y] = 0.0
         x0 = np.clip(np.concatenate([Y.ravel(order="F"), S - s0]), lbx, ubx)
 
-        t_start = time.perf_counter()
+        # The solving thread's CPU time: on a machine that many agents share, the wall
+        # clock would also count the time other processes had the core. The shells time
+        # the whole local step on the wall clock (compute_ms) for the deadlines.
+        t_start = time.thread_time()
         res = self.problem.solver.solve(x0, p, lbx, ubx, mem.lam_g)
-        solve_ms = (time.perf_counter() - t_start) * 1e3
+        solve_ms = (time.thread_time() - t_start) * 1e3
         ok = res.success and bool(np.all(np.isfinite(res.x)))
 
         if ok:
