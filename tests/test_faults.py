@@ -167,6 +167,28 @@ def test_a_killed_agent_does_not_stall_a_lockstep_run(tmp_path: Path) -> None:
     assert np.delete(_errors(fleet.out, 99.9), 3).max() <= 0.05
 
 
+def test_neighbours_say_when_the_graph_falls_apart(tmp_path: Path) -> None:
+    # The ring 0-1-2-3-4-5 without 3 is a line; without 0 as well it is {1, 2} and {4, 5}.
+    port = free_port_base(8)
+    fleet, watch = Fleet(tmp_path, port, 80.0, lockstep=True), StepWatch(port)
+    try:
+        for name in ["plant", *(f"agent {i}" for i in range(6))]:
+            fleet.start(name)
+        watch.wait_for(30, 120)
+        fleet.kill("agent 3")
+        watch.wait_for(50, 60)
+        fleet.kill("agent 0")
+        status = fleet.wait_all(120)
+    finally:
+        watch.close()
+        fleet.stop()
+    text = fleet.text()
+    assert all(rc == 0 for rc in status.values()), (status, text)
+    split = "the communication graph without agent 0, agent 3 is disconnected"
+    assert split in text, text
+    assert "without agent 3 is disconnected" not in text, "a ring without one is a line"
+
+
 def test_a_hung_agent_is_dropped_while_silent_and_taken_back(tmp_path: Path) -> None:
     # SIGSTOP keeps the token alive (until zenoh's lease of 10 s): only the silence of
     # network.silent_rounds = 20 rounds (2 s here) tells.
