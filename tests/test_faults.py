@@ -56,6 +56,15 @@ class StepWatch:
                     self._cond.notify_all()
 
         self.bus.subscribe(keys.state("marine", 0), on_state)
+        self._plant = threading.Event()
+        self.bus.watch_alive(
+            keys.alive("marine", "plant", 0), lambda key, alive: alive and self._plant.set()
+        )
+
+    def wait_for_plant(self, timeout: float) -> None:
+        """Until this session sees the plant: a lockstep run started after that cannot
+        be over before the watch has connected."""
+        assert self._plant.wait(timeout), "the plant did not come up"
 
     def wait_for(self, step: int, timeout: float) -> None:
         deadline = time.monotonic() + timeout
@@ -149,7 +158,9 @@ def test_a_killed_agent_does_not_stall_a_lockstep_run(tmp_path: Path) -> None:
     port = free_port_base(8)
     fleet, watch = Fleet(tmp_path, port, 100.0, lockstep=True), StepWatch(port)
     try:
-        for name in ["plant", *(f"agent {i}" for i in range(6))]:
+        fleet.start("plant")
+        watch.wait_for_plant(60)
+        for name in [f"agent {i}" for i in range(6)]:
             fleet.start(name)
         watch.wait_for(40, 120)
         t0 = time.monotonic()
@@ -170,7 +181,8 @@ def test_a_killed_agent_does_not_stall_a_lockstep_run(tmp_path: Path) -> None:
 def test_neighbours_say_when_the_graph_falls_apart(tmp_path: Path) -> None:
     # The ring 0-1-2-3-4-5 without 3 is a line; without 0 as well it is {1, 2} and {4, 5}.
     port = free_port_base(8)
-    fleet, watch = Fleet(tmp_path, port, 80.0, lockstep=True), StepWatch(port)
+    # Real time: a lockstep run can be over before the watching session has connected.
+    fleet, watch = Fleet(tmp_path, port, 80.0), StepWatch(port)
     try:
         for name in ["plant", *(f"agent {i}" for i in range(6))]:
             fleet.start(name)
