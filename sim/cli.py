@@ -592,6 +592,9 @@ def cmd_bench_logger(args: argparse.Namespace) -> int:
                     return status
                 run_s[kind].append(float(np.sum(json.loads(report.read_text())["step_ms"])) / 1e3)
     without, with_ = float(np.median(run_s["without"])), float(np.median(run_s["with"]))
+    # Each pair ran back to back: their ratio is blind to a slow drift of the machine's
+    # speed, which on a shared machine moves single runs by more than a logger does.
+    pairs = np.array(run_s["with"]) / np.array(run_s["without"])
     result = {
         "scenario": scn.run.name,
         "steps": args.steps,
@@ -601,6 +604,8 @@ def cmd_bench_logger(args: argparse.Namespace) -> int:
         "median_s_without_logger": without,
         "median_s_with_logger": with_,
         "ratio": with_ / without,
+        "pair_ratios": pairs.tolist(),
+        "pair_ratio_median": float(np.median(pairs)),
     }
     if args.json:
         print(json.dumps(result))
@@ -611,7 +616,8 @@ def cmd_bench_logger(args: argparse.Namespace) -> int:
         )
         print(
             f"  run time without logger {without:.3f} s, with logger (--save) {with_:.3f} s, "
-            f"ratio {result['ratio']:.3f}"
+            f"ratio {result['ratio']:.3f}; median ratio of back-to-back pairs "
+            f"{result['pair_ratio_median']:.3f}"
         )
     return 0
 
