@@ -52,6 +52,9 @@ class SolverConfig:
     plugin: str = "gauss-newton"  # or "ipopt", the reference
     max_iter: int = 30
     tol: float = 1e-8
+    # Compile the SQP's functions to machine code (agents.compiled): faster solves that
+    # stay as fast with many agents per core; needs a C compiler, once per machine.
+    compile: bool = False
 
 
 @dataclass(frozen=True)

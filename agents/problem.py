@@ -125,7 +125,7 @@ class Solver:
     def __init__(self, spec: NlpSpec, cfg: SolverConfig) -> None:
         self.plugin = cfg.plugin
         if cfg.plugin == "gauss-newton":
-            self._sqp = GaussNewtonSQP(spec, cfg.max_iter, cfg.tol)
+            self._sqp = GaussNewtonSQP(spec, cfg.max_iter, cfg.tol, cfg.compile)
         elif cfg.plugin == "ipopt":
             f = ca.dot(spec.r, spec.r) + spec.phi
             opts = {

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from agents.compiled import compiled
+
 FEAS_TOL = 1e-8
 
 
@@ -71,8 +73,11 @@ class Buffered:
 class GaussNewtonSQP:
     """Solve an `NlpSpec` from a warm start; built once, called every MPC step."""
 
-    def __init__(self, spec: NlpSpec, max_iter: int = 20, tol: float = 1e-8) -> None:
+    def __init__(
+        self, spec: NlpSpec, max_iter: int = 20, tol: float = 1e-8, compile: bool = False
+    ) -> None:
         x, p = spec.x, spec.p
+        native = compiled if compile else lambda f: f
         self.n_x, self.n_g, self.n_r = x.shape[0], spec.g.shape[0], spec.r.shape[0]
         # Inequalities are solved to a margin inside their bounds, so that an iterate
         # accepted within the tolerance still satisfies the true bounds.
@@ -80,21 +85,20 @@ class GaussNewtonSQP:
         self.lbg = np.where(wide, spec.lbg + FEAS_TOL, spec.lbg)
         self.ubg = np.where(wide, spec.ubg - FEAS_TOL, spec.ubg)
         Jg = ca.jacobian(spec.g, x)
-        self._oracle = Buffered(
-            ca.Function(
-                "oracle",
-                [x, p],
-                [
-                    spec.r,
-                    ca.densify(ca.jacobian(spec.r, x)),
-                    spec.g,
-                    Jg,
-                    ca.gradient(spec.phi, x),
-                    ca.densify(ca.hessian(spec.phi, x)[0]),
-                ],
-            )
+        oracle = ca.Function(
+            "oracle",
+            [x, p],
+            [
+                spec.r,
+                ca.densify(ca.jacobian(spec.r, x)),
+                spec.g,
+                Jg,
+                ca.gradient(spec.phi, x),
+                ca.densify(ca.hessian(spec.phi, x)[0]),
+            ],
         )
-        self._merit = Buffered(ca.Function("merit", [x, p], [ca.dot(spec.r, spec.r), spec.g]))
+        merit = ca.Function("merit", [x, p], [ca.dot(spec.r, spec.r), spec.g])
+        self._oracle, self._merit = Buffered(native(oracle)), Buffered(native(merit))
         qp = ca.conic(
             "qp",
             "daqp",

@@ -27,3 +27,47 @@ def test_gauss_newton_matches_ipopt(name: str) -> None:
     a, b = plans["gauss-newton"], plans["ipopt"]
     assert np.abs(a.S - b.S).max() < 1e-4
     assert np.abs(a.Y - b.Y).max() < 1e-3
+
+
+def _plans(scn, steps: int = 3) -> list:
+    from sim.plant import PlantCore
+
+    fleet = Fleet(scn)
+    core = AgentCore(scn.controller, 0, fleet.neighbours[0], fleet.offsets[0], fleet.path)
+    x = PlantCore(scn).initial_states()[0]
+    mem, plans = core.start(x), []
+    for _ in range(steps):
+        out = core.plan(mem, x, 0.0, 0, advance=False)
+        mem = out.memory
+        plans.append(out.plan)
+    return plans
+
+
+# A small problem, so that compiling it takes a moment only.
+SMALL = ["horizon.breakpoints=5", "horizon.quadrature_nodes=4", "horizon.fit_nodes=12"]
+
+
+def test_compiled_functions_solve_as_the_virtual_machine_does(tmp_path, monkeypatch) -> None:
+    monkeypatch.setenv("FLOTILLA_CACHE", str(tmp_path))
+    vm = _plans(load("marine", SMALL))
+    native = _plans(load("marine", [*SMALL, "solver.compile=true"]))
+    libraries = sorted(tmp_path.glob("*.so"))
+    assert [p.name.split("-")[0] for p in libraries] == ["merit", "oracle"]
+    for a, b in zip(vm, native, strict=True):
+        assert np.abs(a.S - b.S).max() < 1e-9
+        assert np.abs(a.Y - b.Y).max() < 1e-9
+    # A second process with the same problem loads the libraries instead of compiling.
+    stamps = [p.stat().st_mtime_ns for p in libraries]
+    _plans(load("marine", [*SMALL, "solver.compile=true"]), steps=1)
+    assert [p.stat().st_mtime_ns for p in sorted(tmp_path.glob("*.so"))] == stamps
+
+
+def test_without_a_compiler_the_functions_stay_on_the_virtual_machine(
+    tmp_path, monkeypatch, caplog
+) -> None:
+    monkeypatch.setenv("FLOTILLA_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", "no-such-compiler")
+    with caplog.at_level("WARNING", logger="flotilla.compiled"):
+        plans = _plans(load("marine", [*SMALL, "solver.compile=true"]), steps=1)
+    assert "no C compiler: oracle stays on CasADi's virtual machine" in caplog.text
+    assert not list(tmp_path.glob("*.so")) and np.isfinite(plans[0].S).all()
