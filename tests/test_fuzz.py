@@ -16,8 +16,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from net import keys
-from net.codec import Decoder, Rejected, encode
-from net.messages import AdmmMsg, CmdMsg, MetricsMsg, StateMsg
+from net.codec import WIRE_DTYPES, Decoder, Rejected, encode
+from net.messages import AdmmMsg, CmdMsg, MetricsMsg, StateMsg, StatusMsg
 from sim.cli import build_parser
 from sim.scenario import SCENARIO_DIR, ScenarioError, load
 
@@ -30,6 +30,7 @@ KEYS = [
     keys.cmd(FLEET, 3),
     keys.spline(FLEET, 3),
     keys.metrics(FLEET, 0),
+    keys.status(FLEET, 2),
     f"flotilla/{FLEET}/admm/x/2",
     f"flotilla/{FLEET}/bogus/1",
 ]
@@ -78,6 +79,7 @@ def _valid_messages():
             st.integers(0, 100),
             st.integers(0, 100),
         ),
+        st.builds(StatusMsg, step, st.just(2), st.booleans()),
     )
 
 
@@ -112,9 +114,9 @@ def test_random_msgpack_never_crashes_the_decoder(key: str, obj, current: int) -
 
 
 @settings(suppress_health_check=[HealthCheck.too_slow])
-@given(_valid_messages(), st.sampled_from(KEYS), st.data())
-def test_mutated_valid_packets_never_crash_the_decoder(msg, key: str, data) -> None:
-    obj = msgpack.unpackb(encode(msg), raw=False)
+@given(_valid_messages(), st.sampled_from(KEYS), st.sampled_from(sorted(WIRE_DTYPES)), st.data())
+def test_mutated_valid_packets_never_crash_the_decoder(msg, key: str, wire: str, data) -> None:
+    obj = msgpack.unpackb(encode(msg, WIRE_DTYPES[wire]), raw=False)
     for _ in range(data.draw(st.integers(0, 3))):
         field = data.draw(st.sampled_from(sorted(obj)))
         if data.draw(st.booleans()):
