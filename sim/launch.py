@@ -31,7 +31,7 @@ _PR_SET_PDEATHSIG = 1
 _LOGGER_LISTENING = "logger: watching fleet"
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """Runs in the child before exec: SIGTERM when the launcher goes, however it goes."""
     libc = ctypes.CDLL("libc.so.6", use_errno=True)
     libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
@@ -99,8 +99,8 @@ def launch(
             _let_finish(watching)
         return status
     finally:
-        _stop_all(children)
-        _stop_all(watching)
+        stop_processes([c.proc for c in children])
+        stop_processes([c.proc for c in watching])
         for s, h in old.items():
             signal.signal(s, h)
 
@@ -112,7 +112,7 @@ def _popen(cmd: list[str]) -> subprocess.Popen:
         stderr=subprocess.STDOUT,
         text=True,
         bufsize=1,
-        preexec_fn=_die_with_parent,
+        preexec_fn=die_with_parent,
     )
 
 
@@ -151,7 +151,7 @@ def _let_finish(watching: list[Child], timeout: float = 15.0) -> None:
     """A logger leaves once it has seen the plant go and written what it got."""
     deadline = time.monotonic() + timeout
     for c in watching:
-        # One still busy is asked to stop by _stop_all, and flushes on SIGTERM.
+        # One still busy is asked to stop by stop_processes, and flushes on SIGTERM.
         with contextlib.suppress(subprocess.TimeoutExpired):
             c.proc.wait(max(0.0, deadline - time.monotonic()))
 
@@ -211,17 +211,18 @@ def _finish(children: list[Child], out, timeout: float = 15.0) -> int:
     return 0
 
 
-def _stop_all(children: list[Child], grace: float = 3.0) -> None:
-    for c in children:
-        if c.proc.poll() is None:
-            c.proc.terminate()
+def stop_processes(procs: list[subprocess.Popen], grace: float = 3.0) -> None:
+    """SIGTERM every process still running, then SIGKILL whoever outlasts `grace` s."""
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
     deadline = time.monotonic() + grace
-    for c in children:
+    for p in procs:
         try:
-            c.proc.wait(max(0.0, deadline - time.monotonic()))
+            p.wait(max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
-            c.proc.kill()
-            c.proc.wait()
+            p.kill()
+            p.wait()
 
 
 def default_out(scn: Scenario) -> Path:

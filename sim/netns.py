@@ -33,7 +33,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from sim.launch import _die_with_parent
+from sim.launch import die_with_parent, stop_processes
 
 SUBNET = "10.77.0"
 ROUTER_PORT = 7447
@@ -163,7 +163,7 @@ def _spawn(host: Host, args: Sequence[str], log: Path) -> Proc:
     cmd = ["ip", "netns", "exec", host.netns, sys.executable, "-m", "sim.cli", *args]
     f = log.open("w")
     proc = subprocess.Popen(
-        cmd, stdout=f, stderr=subprocess.STDOUT, preexec_fn=_die_with_parent, cwd=os.getcwd()
+        cmd, stdout=f, stderr=subprocess.STDOUT, preexec_fn=die_with_parent, cwd=os.getcwd()
     )
     f.close()
     return Proc(host, proc, log)
@@ -178,19 +178,6 @@ def _wait_for_line(p: Proc, text: str, timeout: float) -> None:
             break
         time.sleep(0.05)
     raise NetnsError(f"{p.host.name} did not say {text!r}:\n{p.log.read_text()[-2000:]}")
-
-
-def _stop(procs: list[Proc], grace: float = 3.0) -> None:
-    for p in procs:
-        if p.proc.poll() is None:
-            p.proc.terminate()
-    deadline = time.monotonic() + grace
-    for p in procs:
-        try:
-            p.proc.wait(max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            p.proc.kill()
-            p.proc.wait()
 
 
 def run(
@@ -243,7 +230,7 @@ def run(
             )
         return status
     finally:
-        _stop(procs)
+        stop_processes([p.proc for p in procs])
         left = destroy(topology)
         for s, h in old.items():
             signal.signal(s, h)
