@@ -247,6 +247,10 @@ def run_agent(
             barrier.expect(roster.active)
         silent = roster.silent()
         graph.check(silent)
+        # A silent neighbour whose process is alive must be able to hear us, or two
+        # that lost each other would wait for each other for ever. It gets ρ s, the
+        # packet of a z at consensus, where it starts again with us (with_neighbours).
+        probed = silent - roster.inactive_tokens if silent else silent
         if mem is None:
             S = None if k == 0 else _neighbour_spline(bus, core, fleet, roster.active, msg.t, rx)
             if S is None and k > 0:
@@ -279,10 +283,7 @@ def run_agent(
                 packet = encode(AdmmMsg(k, r, agent, j, w), wire)
                 bus.publish(admm_keys[j], packet)
                 sent += len(packet)
-            # A silent neighbour whose process is alive must be able to hear us, or two
-            # that lost each other would wait for each other for ever. It gets ρ s, the
-            # packet of a z at consensus, where it starts again with us (with_neighbours).
-            for j in silent - roster.inactive_tokens:
+            for j in probed:
                 probe = encode(AdmmMsg(k, r, agent, j, cfg.admm.rho * out.memory.S), wire)
                 bus.publish(admm_keys[j], probe)
                 sent += len(probe)

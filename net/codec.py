@@ -146,10 +146,13 @@ def encode(msg: Message, wire: np.dtype = _WIRE_DTYPE) -> bytes:
     for f in schema.fields:
         value = getattr(msg, f.attr)
         if f.kind is _ARRAY:
-            # Beyond float32's range a value becomes inf, which every receiver rejects
-            # and counts: nothing to warn about at the sender.
-            with np.errstate(over="ignore"):
+            if wire is _WIRE_DTYPE:
                 a = np.ascontiguousarray(value, dtype=wire)
+            else:
+                # Beyond float32's range a value becomes inf, which every receiver
+                # rejects and counts: nothing to warn about at the sender.
+                with np.errstate(over="ignore"):
+                    a = np.ascontiguousarray(value, dtype=wire)
             out[f.wire] = a.tobytes()
             out[f.wire + "s"] = list(a.shape)
         else:
