@@ -46,23 +46,27 @@ def _mode_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
 
 
-def _net_args(p: argparse.ArgumentParser) -> None:
+def _net_args(p: argparse.ArgumentParser, prefix: str = "") -> None:
+    """--mode, --connect and --listen; `prefix` where --connect means something else
+    (the logger's viewer)."""
     p.add_argument(
         "--mode",
         choices=("peer", "client"),
         help="Zenoh mode (default: the scenario's network.mode)",
     )
     p.add_argument(
-        "--connect",
+        f"--{prefix}connect",
         action="append",
         metavar="ENDPOINT",
-        help="Zenoh endpoint to connect to, e.g. tcp/10.0.0.2:7447; repeatable",
+        help="Zenoh endpoint to connect to, e.g. tcp/10.0.0.2:7447 (default: every "
+        "process of the fleet); repeatable",
     )
     p.add_argument(
-        "--listen",
+        f"--{prefix}listen",
         action="append",
         metavar="ENDPOINT",
-        help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7448; repeatable",
+        help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7448 (default: the "
+        "process's own, from the scenario); repeatable",
     )
 
 
@@ -214,23 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy",
     )
     p.add_argument("--save", type=Path, metavar="FILE.rrd", help="write a recording")
-    p.add_argument(
-        "--mode",
-        choices=("peer", "client"),
-        help="Zenoh mode (default: the scenario's network.mode)",
-    )
-    p.add_argument(
-        "--zenoh-connect",
-        action="append",
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to connect to (default: every process of the fleet); repeatable",
-    )
-    p.add_argument(
-        "--zenoh-listen",
-        action="append",
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to listen on (default an ephemeral loopback port); repeatable",
-    )
+    _net_args(p, prefix="zenoh-")
 
     p = sub.add_parser(
         "compose",
