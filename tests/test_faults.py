@@ -21,17 +21,16 @@ from net.bus import Bus, MemoryBus, MemoryHub, ZenohBus
 from net.codec import Decoder, encode, receive
 from net.drops import DropCounter
 from net.membership import Membership
-from net.messages import CmdMsg, StateMsg, StatusMsg
+from net.messages import StateMsg, StatusMsg
 from sim import journal
 from sim.hold import exhausted, safe_plan
 from sim.inprocess import run_shells
-from sim.logger import FleetLogger, Sinks, open_recording
 from sim.netcfg import zenoh_config
 from sim.plant import PlantCore
 from sim.plant_process import hold_plan
 from sim.runner import StepRecord
 from sim.scenario import load
-from tests.test_logger import read_rrd
+from tests.test_logger import memory_logger, read_rrd, standing_plan
 from tests.test_net_support import gate, zenoh_buses
 from tests.test_runtime import CLI, free_port_base
 
@@ -105,9 +104,19 @@ class Fleet:
         p.send_signal(signal.SIGKILL)
         p.wait()
 
+    def start_all(self) -> None:
+        for name in ["plant", *(f"agent {i}" for i in range(6))]:
+            self.start(name)
+
     def wait_all(self, timeout: float) -> dict[str, int]:
         deadline = time.monotonic() + timeout
         return {n: p.wait(max(0.1, deadline - time.monotonic())) for n, p in self.procs.items()}
+
+    def succeeded(self, status: dict[str, int]) -> str:
+        """Every log; asserts first that every process ended well."""
+        text = self.text()
+        assert all(rc == 0 for rc in status.values()), (status, text)
+        return text
 
     def text(self) -> str:
         return "\n".join(f"== {p.name}\n{p.read_text()[-3000:]}" for p in self.logs)
@@ -128,8 +137,7 @@ def test_a_killed_agent_holds_its_vehicle_and_rejoins(tmp_path: Path) -> None:
     port = free_port_base(8)
     fleet, watch = Fleet(tmp_path, port, 200.0), StepWatch(port)
     try:
-        for name in ["plant", *(f"agent {i}" for i in range(6))]:
-            fleet.start(name)
+        fleet.start_all()
         watch.wait_for(80, 120)
         fleet.kill("agent 3")
         watch.wait_for(100, 60)
@@ -138,8 +146,7 @@ def test_a_killed_agent_holds_its_vehicle_and_rejoins(tmp_path: Path) -> None:
     finally:
         watch.close()
         fleet.stop()
-    text = fleet.text()
-    assert all(rc == 0 for rc in status.values()), (status, text)
+    text = fleet.succeeded(status)
     assert "neighbour 3 is gone" in text and "neighbour 3 is back" in text, text
     assert "agent 3 is gone; vehicle 3 flies its last plan" in text, text
     assert "agent 3: rejoined at step" in text, text
@@ -170,8 +177,7 @@ def test_a_killed_agent_does_not_stall_a_lockstep_run(tmp_path: Path) -> None:
     finally:
         watch.close()
         fleet.stop()
-    text = fleet.text()
-    assert all(rc == 0 for rc in status.values()), (status, text)
+    text = fleet.succeeded(status)
     assert "agent 3 is gone" in text, text
     print(f"the last 60 steps after the kill: {rest:.1f} s")
     assert rest < 20.0
@@ -184,8 +190,7 @@ def test_neighbours_say_when_the_graph_falls_apart(tmp_path: Path) -> None:
     # Real time: a lockstep run can be over before the watching session has connected.
     fleet, watch = Fleet(tmp_path, port, 80.0), StepWatch(port)
     try:
-        for name in ["plant", *(f"agent {i}" for i in range(6))]:
-            fleet.start(name)
+        fleet.start_all()
         watch.wait_for(30, 120)
         fleet.kill("agent 3")
         watch.wait_for(50, 60)
@@ -194,8 +199,7 @@ def test_neighbours_say_when_the_graph_falls_apart(tmp_path: Path) -> None:
     finally:
         watch.close()
         fleet.stop()
-    text = fleet.text()
-    assert all(rc == 0 for rc in status.values()), (status, text)
+    text = fleet.succeeded(status)
     split = "the communication graph without agent 0, agent 3 is disconnected"
     assert split in text, text
     assert "without agent 3 is disconnected" not in text, "a ring without one is a line"
@@ -207,8 +211,7 @@ def test_a_hung_agent_is_dropped_while_silent_and_taken_back(tmp_path: Path) -> 
     port = free_port_base(8)
     fleet, watch = Fleet(tmp_path, port, 120.0), StepWatch(port)
     try:
-        for name in ["plant", *(f"agent {i}" for i in range(6))]:
-            fleet.start(name)
+        fleet.start_all()
         watch.wait_for(30, 120)
         fleet.procs["agent 2"].send_signal(signal.SIGSTOP)
         watch.wait_for(60, 60)
@@ -217,8 +220,7 @@ def test_a_hung_agent_is_dropped_while_silent_and_taken_back(tmp_path: Path) -> 
     finally:
         watch.close()
         fleet.stop()
-    text = fleet.text()
-    assert all(rc == 0 for rc in status.values()), (status, text)
+    text = fleet.succeeded(status)
     assert "neighbour 2 is gone" in text and "neighbour 2 is back" in text, text
     assert "agent 2 is gone" in text and "agent 2 is back" in text, text
     worst = np.load(fleet.out / "timeseries.npz")["path_error"][-1].max()
@@ -268,8 +270,7 @@ def test_a_killed_plant_is_restarted_and_the_run_finishes(tmp_path: Path) -> Non
     port = free_port_base(8)
     fleet, watch = Fleet(tmp_path, port, 120.0), StepWatch(port)
     try:
-        for name in ["plant", *(f"agent {i}" for i in range(6))]:
-            fleet.start(name)
+        fleet.start_all()
         watch.wait_for(50, 120)
         fleet.kill("plant")
         time.sleep(1.0)  # ten steps' worth of wall clock without a plant
@@ -278,8 +279,7 @@ def test_a_killed_plant_is_restarted_and_the_run_finishes(tmp_path: Path) -> Non
     finally:
         watch.close()
         fleet.stop()
-    text = fleet.text()
-    assert all(rc == 0 for rc in status.values()), (status, text)
+    text = fleet.succeeded(status)
     assert "the plant has gone; waiting for it" in text, text
     assert "plant: resuming at step" in text, text
     ts = np.load(fleet.out / "timeseries.npz")
@@ -408,20 +408,12 @@ def test_the_journal_gives_back_every_whole_step(tmp_path: Path) -> None:
 
 
 def test_the_logger_shows_a_holding_vehicle_and_logs_every_step(tmp_path: Path) -> None:
-    scn = load("marine")
-    rec, _ = open_recording(scn, Sinks(save=tmp_path / "h.rrd"))
-    logger = FleetLogger(scn, rec, 10.0)
-    hub = MemoryHub()
-    finish = logger.attach(MemoryBus(hub))
-    bus = MemoryBus(hub)
-    X = PlantCore(scn).initial_states()
+    logger, rec, bus, finish, X = memory_logger(tmp_path / "h.rrd")
     for k in range(4):
         for i in range(6):
             bus.publish(keys.state("marine", i), encode(StateMsg(k, float(k), i, X[i])))
             if i != 3 or k == 0:  # agent 3 is gone after step 0
-                y = np.repeat(X[i, :2, None], 13, axis=1)
-                msg = CmdMsg(k, float(k), i, 3, 50.0, y, np.full(13, k), np.zeros(3), False)
-                bus.publish(keys.cmd("marine", i), encode(msg))
+                bus.publish(keys.cmd("marine", i), encode(standing_plan(X, k, i)))
         if k in (1, 2):
             bus.publish(keys.status("marine", 3), encode(StatusMsg(k, 3, True)))
         if k == 3:

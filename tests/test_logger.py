@@ -173,24 +173,32 @@ def test_an_in_process_run_of_the_unicycles_records_the_same(tmp_path: Path) -> 
     assert (np.linalg.norm(plans[:, :, -1] - plans[:, :, 0], axis=-1) > 10).all()
 
 
-def test_bad_packets_are_dropped_and_gaps_fallbacks_drops_reported(tmp_path: Path) -> None:
+def memory_logger(rrd: Path):
+    """A marine logger recording to `rrd`, on an in-memory bus; returns it, the recording,
+    a bus to publish on, the call that ends it, and the fleet's initial states."""
     scn = load("marine")
-    rec, _ = open_recording(scn, Sinks(save=tmp_path / "c.rrd"))
+    rec, _ = open_recording(scn, Sinks(save=rrd))
     logger = FleetLogger(scn, rec, 10.0)
     hub = MemoryHub()
     finish = logger.attach(MemoryBus(hub))
-    bus = MemoryBus(hub)
-    X = PlantCore(scn).initial_states()
-    n = 13
+    return logger, rec, MemoryBus(hub), finish, PlantCore(scn).initial_states()
+
+
+def standing_plan(X: np.ndarray, k: int, i: int, fallback: bool = False, degree: int = 3):
+    """cmd_i(k) of a vehicle that stays where it is."""
+    y = np.repeat(X[i, :2, None], 13, axis=1)
+    return CmdMsg(k, float(k), i, degree, 50.0, y, np.full(13, k), np.zeros(3), fallback)
+
+
+def test_bad_packets_are_dropped_and_gaps_fallbacks_drops_reported(tmp_path: Path) -> None:
+    logger, rec, bus, finish, X = memory_logger(tmp_path / "c.rrd")
 
     def states(k: int) -> None:
         for i in range(N):
             bus.publish(keys.state("marine", i), encode(StateMsg(k, float(k), i, X[i])))
 
     def plan(k: int, i: int, fallback: bool = False, degree: int = 3) -> None:
-        y = np.repeat(X[i, :2, None], n, axis=1)
-        msg = CmdMsg(k, float(k), i, degree, 50.0, y, np.full(n, k), np.zeros(3), fallback)
-        bus.publish(keys.cmd("marine", i), encode(msg))
+        bus.publish(keys.cmd("marine", i), encode(standing_plan(X, k, i, fallback, degree)))
 
     def metrics(k: int, dropped: int = 0) -> None:
         for i in range(N):
