@@ -226,6 +226,7 @@ def run_agent(
     wire = WIRE_DTYPES[encoding]
     cmd_key = keys.cmd(fleet, agent)
     metrics_key = keys.metrics(fleet, agent)
+    cpu = time.process_time()
     while True:
         # The first state may be of any step: an agent can join a running fleet.
         msg = inbox.take(last, newest=timing.realtime or last < 0)
@@ -307,9 +308,11 @@ def run_agent(
                     sent,
                     out.memory.fallbacks,
                     drops.total(),
+                    (time.process_time() - cpu) * 1e3,
                 )
             ),
         )
+        cpu = time.process_time()
         last = k
     for s in (*subs, plant_watch, spline, reaper):
         s.undeclare()

@@ -113,6 +113,7 @@ _METRICS = _Schema(
         _Field("bytes_sent", "bs", int),
         _Field("fallbacks", "fb", int),
         _Field("dropped", "dr", int),
+        _Field("cpu_ms", "cp", float),
     ),
     ("sender",),
 )

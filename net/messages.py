@@ -10,7 +10,7 @@ import numpy as np
 
 # Bump on any change of fields, their meaning or their encoding: receivers drop
 # packets of any other version instead of misreading them.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,6 +65,7 @@ class MetricsMsg:
     bytes_sent: int
     fallbacks: int
     dropped: int
+    cpu_ms: float  # the whole process's CPU time since its previous step, every thread's
 
 
 @dataclass(frozen=True, eq=False)

@@ -26,6 +26,7 @@ def blueprint() -> rrb.Blueprint:
         _series("solve (ms)", "/timing/solve_ms"),
         _series("barrier wait (ms)", "/timing/barrier_ms"),
         _series("bytes sent", "/timing/bytes_sent"),
+        _series("process CPU a step (ms)", "/timing/cpu_ms"),
     )
     side = rrb.Vertical(
         errors,

@@ -395,6 +395,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
                     "step_ms": report.step_ms,
                     "wait_ms": report.wait_ms,
                     "integrate_ms": report.integrate_ms,
+                    "plant_cpu_ms": report.cpu_ms,
                     "missed": report.missed,
                     "dropped": report.dropped,
                     **{
@@ -407,7 +408,13 @@ def cmd_plant(args: argparse.Namespace) -> int:
                             ]
                             for k in range(len(report.missed))
                         ]
-                        for field in ("solve_ms", "compute_ms", "barrier_ms", "bytes_sent")
+                        for field in (
+                            "solve_ms",
+                            "compute_ms",
+                            "barrier_ms",
+                            "bytes_sent",
+                            "cpu_ms",
+                        )
                     },
                 }
             )
@@ -614,6 +621,7 @@ def cmd_bench_rounds(args: argparse.Namespace) -> int:
     import os
     import tempfile
 
+    from agents.formation import edges, neighbours, offsets
     from sim.inprocess import run_shells
     from sim.launch import launch
 
@@ -641,6 +649,14 @@ def cmd_bench_rounds(args: argparse.Namespace) -> int:
     # solve part; six agents share the cores, so their work is spread over them.
     solve = np.array([sum(s) / cores for s in rep["compute_ms"][1:-1]])
     overhead = step - solve
+    # Where the time goes when the processes outnumber the cores: every process's CPU
+    # time, messaging and zenoh's own threads included, over the same steps.
+    agent_cpu = np.array(rep["cpu_ms"][1:-1], float)
+    cpu = np.asarray(rep["plant_cpu_ms"][1:], float) + agent_cpu.sum(axis=1)
+    offs = offsets(scn.controller.formation)
+    links = sum(len(n) for n in neighbours(len(offs), edges(scn.controller.graph, offs)))
+    # A state, a command and metrics per vehicle, and an ADMM packet per directed link.
+    messages = 3 * scn.vehicles + links
     # The same run in one process over the in-memory bus, start-up excluded alike.
     inproc_s = float(np.sum(run_shells(scn, args.steps).step_ms)) / 1e3
     zenoh_s = float(np.sum(rep["step_ms"])) / 1e3
@@ -654,6 +670,13 @@ def cmd_bench_rounds(args: argparse.Namespace) -> int:
         "overhead_ms_median": float(np.median(overhead)),
         "overhead_ms_p99": float(np.percentile(overhead, 99)),
         "plant_ms_median": float(np.median(rep["integrate_ms"][1:])),
+        "cpu_ms_median": float(np.median(cpu)),
+        # The plant and the agents are one process each.
+        "cpu_bound_ms_median": float(np.median(cpu)) / min(scn.vehicles + 1, os.cpu_count() or 1),
+        "plant_cpu_ms_median": float(np.median(rep["plant_cpu_ms"][1:])),
+        "agent_cpu_ms_median": float(np.median(agent_cpu)),
+        "local_step_ms_median": float(np.median(np.asarray(rep["compute_ms"][1:-1], float))),
+        "messages_per_step": messages,
         "run_s": zenoh_s,
         "inprocess_run_s": inproc_s,
         "run_ratio": zenoh_s / inproc_s,
@@ -670,6 +693,13 @@ def cmd_bench_rounds(args: argparse.Namespace) -> int:
             f" ms + overhead {result['overhead_ms_median']:.3f} ms (p99 "
             f"{result['overhead_ms_p99']:.3f}); plant integration "
             f"{result['plant_ms_median']:.3f} ms"
+        )
+        print(
+            f"  CPU a step: {result['cpu_ms_median']:.2f} ms in all (plant "
+            f"{result['plant_cpu_ms_median']:.2f}, each agent {result['agent_cpu_ms_median']:.2f}"
+            f" of which its local step {result['local_step_ms_median']:.2f}), "
+            f"{messages} messages; on {os.cpu_count()} cores at least "
+            f"{result['cpu_bound_ms_median']:.2f} ms a step"
         )
         print(
             f"  whole run {zenoh_s:.2f} s over Zenoh, {inproc_s:.2f} s in one process "

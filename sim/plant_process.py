@@ -60,6 +60,7 @@ class PlantReport:
     """What the plant measured, for `bench rounds` and the real-time report."""
 
     step_ms: list[float] = field(default_factory=list)  # wall time of every step
+    cpu_ms: list[float] = field(default_factory=list)  # the plant process's CPU time in it
     wait_ms: list[float] = field(default_factory=list)  # waiting for the commands
     integrate_ms: list[float] = field(default_factory=list)
     missed: list[list[int]] = field(default_factory=list)  # vehicles late, per step
@@ -148,6 +149,7 @@ def run_plant(
     horizon = scn.horizon.T
     period = dt / timing.speed
     t_start = last_start = time.perf_counter()
+    last_cpu = time.process_time()
     for k in range(k0, steps):
         t = k * dt
         if timing.realtime:
@@ -155,7 +157,7 @@ def run_plant(
             delay = t_start + (k - k0) * period - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
-        t_step = time.perf_counter()
+        t_step, cpu = time.perf_counter(), time.process_time()
         current["step"] = k
         change = roster.update(cmds.heard() if roster.inactive else ())
         if change is not None or k == k0:
@@ -185,7 +187,8 @@ def run_plant(
         report.missed.append(late)
         if k:
             report.step_ms.append((t_step - last_start) * 1e3)
-        last_start = t_step
+            report.cpu_ms.append((cpu - last_cpu) * 1e3)
+        last_start, last_cpu = t_step, cpu
     for i in range(N):  # the final state tells the agents the run is over
         bus.publish(state_keys[i], encode(StateMsg(steps, steps * dt, i, X[i])))
     if record is not None:

@@ -1,6 +1,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from sim.cli import main
 
@@ -31,6 +32,21 @@ def test_bench_solve_prints_json(capsys) -> None:
     out = json.loads(capsys.readouterr().out)
     assert out["n"] == 30 and out["variables"] == 39
     assert 0 < out["median_ms"] <= out["p90_ms"] <= out["max_ms"]
+
+
+def test_bench_rounds_splits_the_step_and_accounts_for_every_process_cpu(capsys) -> None:
+    assert main(["bench", "rounds", "marine", "--steps", "30", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["agents"] == 6 and out["steps"] == 28  # step 0 (K_init rounds) left out
+    # A state, a command and metrics per vehicle, and a packet each way on the 6 edges.
+    assert out["messages_per_step"] == 3 * 6 + 2 * 6
+    assert out["step_ms_median"] == pytest.approx(
+        out["solve_ms_median"] + out["overhead_ms_median"], rel=0.5
+    )
+    assert out["plant_cpu_ms_median"] > 0 and out["agent_cpu_ms_median"] > 0
+    assert out["cpu_ms_median"] >= out["plant_cpu_ms_median"] + 6 * 0.5 * out["agent_cpu_ms_median"]
+    # The processes cannot have used more CPU than the cores had in the same wall time.
+    assert out["cpu_bound_ms_median"] <= 1.2 * out["step_ms_median"]
 
 
 def test_bad_scenario_exits_2_with_the_field(capsys) -> None:

@@ -78,6 +78,7 @@ def _valid_messages():
             st.integers(0, 10**6),
             st.integers(0, 100),
             st.integers(0, 100),
+            floats,
         ),
         st.builds(StatusMsg, step, st.just(2), st.booleans()),
     )

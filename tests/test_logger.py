@@ -50,7 +50,9 @@ PER_VEHICLE = {
     "/errors/y": "Scalars:scalars",
 }
 HANDS = {"/plane/hands": "Points2D:positions"}
-METRICS = {f"/timing/{m}": "Scalars:scalars" for m in ("solve_ms", "barrier_ms", "bytes_sent")}
+METRICS = {
+    f"/timing/{m}": "Scalars:scalars" for m in ("solve_ms", "barrier_ms", "bytes_sent", "cpu_ms")
+}
 # Entities with a row per step and one instance in it.
 PER_STEP = {
     "/plane/formation/desired": "LineStrips2D:strips",
@@ -144,7 +146,10 @@ def test_launch_with_save_records_every_step_of_every_vehicle(tmp_path: Path) ->
     solve = at_steps(rows, "/timing/solve_ms", "Scalars:scalars", steps)
     barrier = at_steps(rows, "/timing/barrier_ms", "Scalars:scalars", steps)
     sent = at_steps(rows, "/timing/bytes_sent", "Scalars:scalars", steps)
+    cpu = at_steps(rows, "/timing/cpu_ms", "Scalars:scalars", steps)
     assert (solve > 0).all() and (barrier >= 0).all() and np.isfinite(barrier).all()
+    # The process's CPU in a step holds its solve's.
+    assert (cpu >= solve).all()
     # One packet to each of two neighbours per round; K_init rounds at step 0.
     packet = len(encode(AdmmMsg(1, 0, 0, 1, np.zeros(13))))
     assert (sent[1:] == 2 * packet).all() and (sent[0] == scn.admm.K_init * 2 * packet).all()
@@ -202,7 +207,7 @@ def test_bad_packets_are_dropped_and_gaps_fallbacks_drops_reported(tmp_path: Pat
 
     def metrics(k: int, dropped: int = 0) -> None:
         for i in range(N):
-            msg = MetricsMsg(k, i, 1.0, 2.0, 0.5, 280, 0, dropped if i == 1 else 0)
+            msg = MetricsMsg(k, i, 1.0, 2.0, 0.5, 280, 0, dropped if i == 1 else 0, 2.5)
             bus.publish(keys.metrics("marine", i), encode(msg))
 
     bus.publish(keys.state("marine", 0), b"\xc1 not msgpack")

@@ -99,6 +99,7 @@ def test_metrics_round_trip():
         bytes_sent=4096,
         fallbacks=1,
         dropped=2,
+        cpu_ms=3.5,
     )
     got = decoder().decode(keys.metrics(F, 0), encode(msg), current_step=9)
     assert isinstance(got, MetricsMsg)
@@ -110,7 +111,8 @@ def test_metrics_round_trip():
         got.bytes_sent,
         got.fallbacks,
         got.dropped,
-    ) == (9, 0, 0.4, 1.25, 4096, 1, 2)
+        got.cpu_ms,
+    ) == (9, 0, 0.4, 1.25, 4096, 1, 2, 3.5)
 
 
 def test_big_endian_and_integer_input_arrays_are_encoded_as_little_endian_float64():
@@ -289,6 +291,7 @@ def test_nonfinite_values(bad):
             bytes_sent=0,
             fallbacks=0,
             dropped=0,
+            cpu_ms=0.0,
         )
     )
     assert rejection(keys.metrics(F, 0), metrics).reason == "nonfinite"
@@ -308,7 +311,7 @@ def test_stale_step():
         (keys.admm(F, 1, 2), tamper(admm_msg(), r=-3)),
         (keys.cmd(F, 3), encode(cmd_msg(degree=N))),
         (keys.cmd(F, 3), encode(cmd_msg(horizon=0.0))),
-        (keys.metrics(F, 0), encode(MetricsMsg(1, 0, 0.1, 0.2, 0.1, -5, 0, 0))),
+        (keys.metrics(F, 0), encode(MetricsMsg(1, 0, 0.1, 0.2, 0.1, -5, 0, 0, 0.5))),
     ],
     ids=["negative-step", "negative-round", "degree-too-high", "zero-horizon", "negative-bytes"],
 )
