@@ -39,6 +39,7 @@ COLUMNS = [
     "solve_ms_median",
     "solve_ms_p99",
     "local_step_ms_median",
+    "agent_cpu_ms_median",
     "round_ms_median",
     "round_ms_p99",
     "bytes_per_packet",
@@ -64,6 +65,7 @@ _TABLE = [
     ("round_ms_median", "round ms median", ".2f"),
     ("round_ms_p99", "round ms p99", ".2f"),
     ("solve_ms_median", "solve ms median", ".3f"),
+    ("agent_cpu_ms_median", "agent CPU ms/step", ".2f"),
     ("step_wall_ms_median", "step wall ms median", ".2f"),
     ("packets_lost", "packets lost", "d"),
     ("missed_deadlines", "missed deadlines", "d"),
@@ -134,6 +136,9 @@ def measure(sweep: Sweep, res: RunResult) -> dict:
     solve = [rep["solve_ms"][k][i] for k, i in late]
     row["solve_ms_median"], row["solve_ms_p99"] = _nan_stats(solve)
     row["local_step_ms_median"] = _nan_stats([rep["compute_ms"][k][i] for k, i in late])[0]
+    # The agent's whole process, zenoh's threads included (absent from older reports).
+    if "cpu_ms" in rep:
+        row["agent_cpu_ms_median"] = _nan_stats([rep["cpu_ms"][k][i] for k, i in late])[0]
     row["round_ms_median"], row["round_ms_p99"] = _nan_stats(
         [rep["barrier_ms"][k][i] for k, i in late]
     )

@@ -54,6 +54,8 @@ def test_a_tiny_sweep_writes_results_plots_and_report(tmp_path: Path) -> None:
         assert float(r["bytes_per_s_per_link"]) > 0
         assert float(r["round_ms_p99"]) >= float(r["round_ms_median"]) >= 0
         assert float(r["solve_ms_median"]) > 0
+        # The agent's process spends at least its solve's CPU time in a step.
+        assert float(r["agent_cpu_ms_median"]) >= float(r["solve_ms_median"])
         assert 0 < float(r["path_error_rms"]) < 10
         assert r["missed_deadlines"] == "0"
     assert clean["packets_lost"] == "0"
