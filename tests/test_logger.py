@@ -310,8 +310,10 @@ def test_a_late_logger_picks_up_and_a_killed_one_leaves_its_recording(tmp_path: 
     assert got == list(range(got[0], got[-1] + 1)), "and missed none after that"
     # The recording is flushed every 0.1 s: one step at this speed, two for slack.
     assert got[-1] >= at_kill - 3, (got[-1], at_kill)
+    # A step goes out entity by entity, so the kill may cut the last one between two.
     for entity in PER_VEHICLE | HANDS | PER_STEP:
-        assert sorted(k for k, _ in rows[entity]) == got, entity
+        ks = sorted(k for k, _ in rows[entity])
+        assert ks == list(range(got[0], ks[-1] + 1)) and abs(ks[-1] - got[-1]) <= 1, entity
 
 
 class DevTools:
