@@ -285,7 +285,8 @@ def build_parser() -> argparse.ArgumentParser:
         "rounds",
         "per-step wall time of a lockstep run over Zenoh",
         "Launch a lockstep run over Zenoh and split its per-step wall time into the solves "
-        "and everything else (messages, barrier, plant).",
+        "and everything else (messages, barrier, plant); add up every process's CPU time "
+        "in a step, and the least step time the cores allow.",
     )
     b = bench(
         "logger",
