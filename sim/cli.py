@@ -323,8 +323,8 @@ def _bus(scn, own: int | None, args: argparse.Namespace):
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
-    from agents.process import make_core, run_agent
-    from sim.netcfg import agent_timing, link_emulation
+    from agents.process import make_core
+    from sim.netcfg import agent_timing, run_scenario_agent
 
     scn = load(args.scenario, args.overrides)
     if not 0 <= args.id < scn.vehicles:
@@ -335,19 +335,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
     _logging()
     bus = _bus(scn, 1 + args.id, args)
     try:
-        n_x = 6 if scn.run.vehicle == "marine" else 3
-        core = make_core(scn.controller, args.id)
-        return run_agent(
-            core,
-            bus,
-            scn.run.fleet,
-            steps,
-            scn.run.s_init,
-            n_x,
-            timing,
-            emulation=link_emulation(scn),
-            encoding=scn.network.encoding,
-        )
+        return run_scenario_agent(scn, make_core(scn.controller, args.id), bus, steps, timing)
     finally:
         bus.close()
 
@@ -622,7 +610,6 @@ def cmd_bench_rounds(args: argparse.Namespace) -> int:
     import os
     import tempfile
 
-    from agents.formation import edges, neighbours, offsets
     from sim.inprocess import run_shells
     from sim.launch import launch
 
@@ -654,10 +641,8 @@ def cmd_bench_rounds(args: argparse.Namespace) -> int:
     # time, messaging and zenoh's own threads included, over the same steps.
     agent_cpu = np.array(rep["cpu_ms"][1:-1], float)
     cpu = np.asarray(rep["plant_cpu_ms"][1:], float) + agent_cpu.sum(axis=1)
-    offs = offsets(scn.controller.formation)
-    links = sum(len(n) for n in neighbours(len(offs), edges(scn.controller.graph, offs)))
     # A state, a command and metrics per vehicle, and an ADMM packet per directed link.
-    messages = 3 * scn.vehicles + links
+    messages = 3 * scn.vehicles + 2 * len(scn.edges)
     # The same run in one process over the in-memory bus, start-up excluded alike.
     inproc_s = float(np.sum(run_shells(scn, args.steps).step_ms)) / 1e3
     zenoh_s = float(np.sum(rep["step_ms"])) / 1e3

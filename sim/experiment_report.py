@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.formation import edges, neighbours, offsets
+from agents.formation import neighbours
 from sim.experiment import RunResult, Sweep
 from sim.runner import Fleet
 from sim.scenario import load
@@ -98,7 +98,7 @@ def measure(sweep: Sweep, res: RunResult) -> dict:
     """One results.csv row; NaN where a failed run left nothing to measure."""
     spec, folder = res.spec, res.folder
     scn = load(sweep.scenario, spec.overrides)
-    es = edges(scn.graph, offsets(scn.formation))
+    es = scn.edges
     degree = [len(nb) for nb in neighbours(scn.vehicles, es)]
     row: dict = {**spec.values}
     row.update(

@@ -10,9 +10,9 @@ import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from agents.process import make_core, run_agent
+from agents.process import make_core
 from net.bus import Bus, MemoryBus, MemoryHub
-from sim.netcfg import agent_timing, link_emulation
+from sim.netcfg import agent_timing, run_scenario_agent
 from sim.plant_process import PlantReport, PlantTiming, run_plant
 from sim.scenario import Scenario
 
@@ -28,10 +28,7 @@ def run_shells(
     Each observer (a logger) gets its own bus before any shell starts, so it sees step 0,
     and returns what to call once the run is over."""
     hub = MemoryHub()
-    net = scn.network
-    n_x = 6 if scn.run.vehicle == "marine" else 3
     timing = agent_timing(scn, realtime=False)
-    emulation = link_emulation(scn)
     status: dict[str, int] = {}
     cores = [make_core(scn.controller, i) for i in range(scn.vehicles)]
     gate = threading.Lock()
@@ -39,18 +36,7 @@ def run_shells(
     def agent(i: int) -> None:
         bus = MemoryBus(hub)
         try:
-            status[f"agent {i}"] = run_agent(
-                cores[i],
-                bus,
-                scn.run.fleet,
-                steps,
-                scn.run.s_init,
-                n_x,
-                timing,
-                gate,
-                emulation,
-                encoding=net.encoding,
-            )
+            status[f"agent {i}"] = run_scenario_agent(scn, cores[i], bus, steps, timing, gate)
         finally:
             bus.close()
 
@@ -65,7 +51,7 @@ def run_shells(
             scn,
             bus,
             steps,
-            PlantTiming(False, 1.0, net.lockstep_timeout, net.startup_timeout),
+            PlantTiming(False, 1.0, scn.network.lockstep_timeout, scn.network.startup_timeout),
             out,
             gate,
         )

@@ -364,8 +364,7 @@ class FleetLogger:
         self.N = scn.vehicles
         self.fleet = scn.run.fleet
         h = scn.horizon
-        n_x = 6 if scn.run.vehicle == "marine" else 3
-        self.decoder = Decoder(2, self.rows.basis.n, n_x)
+        self.decoder = Decoder(2, self.rows.basis.n, scn.state_size)
         self.drops = DropCounter(log)
         self._degree, self._horizon = self.rows.basis.degree, h.T
         self._inbox: queue.SimpleQueue[tuple[str, bytes] | None] = queue.SimpleQueue()

@@ -1,10 +1,14 @@
-"""Zenoh endpoints of every process of a fleet, from the scenario and the command line."""
+"""What a fleet's processes take from the scenario: Zenoh endpoints from it and the
+command line, and how an agent waits, emulates its links and is started."""
 
 from __future__ import annotations
 
+from contextlib import AbstractContextManager
 from pathlib import Path
 
-from agents.process import AgentTiming, LinkEmulation
+from agents.core import AgentCore
+from agents.process import AgentTiming, LinkEmulation, run_agent
+from net.bus import Bus
 from net.security import agent_user, fleet_acl, read_credentials
 from net.session import ZenohConfig
 from sim.scenario import Scenario
@@ -83,3 +87,27 @@ def link_emulation(scn: Scenario) -> LinkEmulation | None:
         return None
     budget = scn.network.realtime_fraction * scn.horizon.dt
     return LinkEmulation(scn.links.link, scn.links.seed, budget, scn.horizon.dt)
+
+
+def run_scenario_agent(
+    scn: Scenario,
+    core: AgentCore,
+    bus: Bus,
+    steps: int,
+    timing: AgentTiming,
+    gate: AbstractContextManager | None = None,
+) -> int:
+    """agents.process.run_agent for `core`, with the rest of its arguments from the
+    scenario: the one way both the agent process and the in-process run start one."""
+    return run_agent(
+        core,
+        bus,
+        scn.run.fleet,
+        steps,
+        scn.run.s_init,
+        scn.state_size,
+        timing,
+        gate,
+        link_emulation(scn),
+        encoding=scn.network.encoding,
+    )

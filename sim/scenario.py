@@ -223,6 +223,16 @@ class Scenario:
         return self.formation.vehicles
 
     @property
+    def edges(self) -> list[tuple[int, int]]:
+        """The communication graph's undirected edges."""
+        return edges(self.graph, offsets(self.formation))
+
+    @property
+    def state_size(self) -> int:
+        """Entries of one vehicle's state: 6 for the marine vehicle, 3 for the unicycle."""
+        return 6 if self.run.vehicle == "marine" else 3
+
+    @property
     def substeps(self) -> int:
         h = self.horizon.dt
         return max(self.plant.min_substeps, int(np.ceil(h / self.plant.max_substep - 1e-9)))
