@@ -296,6 +296,7 @@ def run_agent(
                 mem = core.absorb(out.memory, got)
                 barrier_ms += (t1 - t0) * 1e3
                 compute_ms += (time.perf_counter() - t1) * 1e3
+        cpu, since = time.process_time(), cpu
         bus.publish(
             metrics_key,
             encode(
@@ -308,11 +309,10 @@ def run_agent(
                     sent,
                     out.memory.fallbacks,
                     drops.total(),
-                    (time.process_time() - cpu) * 1e3,
+                    (cpu - since) * 1e3,
                 )
             ),
         )
-        cpu = time.process_time()
         last = k
     for s in (*subs, plant_watch, spline, reaper):
         s.undeclare()
