@@ -9,6 +9,7 @@ import subprocess
 import threading
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -128,24 +129,33 @@ class Fleet:
                 p.wait()
 
 
+@contextmanager
+def fleet_and_watch(
+    tmp: Path, duration: float, lockstep: bool = False
+) -> Iterator[tuple[Fleet, StepWatch]]:
+    """A fleet on free ports and a watch on its steps, both stopped however the test ends."""
+    port = free_port_base(8)
+    fleet, watch = Fleet(tmp, port, duration, lockstep), StepWatch(port)
+    try:
+        yield fleet, watch
+    finally:
+        watch.close()
+        fleet.stop()
+
+
 def _errors(out: Path, t: float) -> np.ndarray:
     ts = np.load(out / "timeseries.npz")
     return ts["path_error"][np.searchsorted(ts["t"], t)]
 
 
 def test_a_killed_agent_holds_its_vehicle_and_rejoins(tmp_path: Path) -> None:
-    port = free_port_base(8)
-    fleet, watch = Fleet(tmp_path, port, 200.0), StepWatch(port)
-    try:
+    with fleet_and_watch(tmp_path, 200.0) as (fleet, watch):
         fleet.start_all()
         watch.wait_for(80, 120)
         fleet.kill("agent 3")
         watch.wait_for(100, 60)
         fleet.start("agent 3")
         status = fleet.wait_all(120)
-    finally:
-        watch.close()
-        fleet.stop()
     text = fleet.succeeded(status)
     assert "neighbour 3 is gone" in text and "neighbour 3 is back" in text, text
     assert "agent 3 is gone; vehicle 3 flies its last plan" in text, text
@@ -162,9 +172,7 @@ def test_a_killed_agent_holds_its_vehicle_and_rejoins(tmp_path: Path) -> None:
 def test_a_killed_agent_does_not_stall_a_lockstep_run(tmp_path: Path) -> None:
     # The round under way when it dies is released at once, not after the lockstep
     # timeout (30 s).
-    port = free_port_base(8)
-    fleet, watch = Fleet(tmp_path, port, 100.0, lockstep=True), StepWatch(port)
-    try:
+    with fleet_and_watch(tmp_path, 100.0, lockstep=True) as (fleet, watch):
         fleet.start("plant")
         watch.wait_for_plant(60)
         for name in [f"agent {i}" for i in range(6)]:
@@ -174,9 +182,6 @@ def test_a_killed_agent_does_not_stall_a_lockstep_run(tmp_path: Path) -> None:
         fleet.kill("agent 3")
         status = fleet.wait_all(120)
         rest = time.monotonic() - t0
-    finally:
-        watch.close()
-        fleet.stop()
     text = fleet.succeeded(status)
     assert "agent 3 is gone" in text, text
     print(f"the last 60 steps after the kill: {rest:.1f} s")
@@ -186,19 +191,14 @@ def test_a_killed_agent_does_not_stall_a_lockstep_run(tmp_path: Path) -> None:
 
 def test_neighbours_say_when_the_graph_falls_apart(tmp_path: Path) -> None:
     # The ring 0-1-2-3-4-5 without 3 is a line; without 0 as well it is {1, 2} and {4, 5}.
-    port = free_port_base(8)
     # Real time: a lockstep run can be over before the watching session has connected.
-    fleet, watch = Fleet(tmp_path, port, 80.0), StepWatch(port)
-    try:
+    with fleet_and_watch(tmp_path, 80.0) as (fleet, watch):
         fleet.start_all()
         watch.wait_for(30, 120)
         fleet.kill("agent 3")
         watch.wait_for(50, 60)
         fleet.kill("agent 0")
         status = fleet.wait_all(120)
-    finally:
-        watch.close()
-        fleet.stop()
     text = fleet.succeeded(status)
     split = "the communication graph without agent 0, agent 3 is disconnected"
     assert split in text, text
@@ -208,18 +208,13 @@ def test_neighbours_say_when_the_graph_falls_apart(tmp_path: Path) -> None:
 def test_a_hung_agent_is_dropped_while_silent_and_taken_back(tmp_path: Path) -> None:
     # SIGSTOP keeps the token alive (until zenoh's lease of 10 s): only the silence of
     # network.silent_rounds = 20 rounds (2 s here) tells.
-    port = free_port_base(8)
-    fleet, watch = Fleet(tmp_path, port, 120.0), StepWatch(port)
-    try:
+    with fleet_and_watch(tmp_path, 120.0) as (fleet, watch):
         fleet.start_all()
         watch.wait_for(30, 120)
         fleet.procs["agent 2"].send_signal(signal.SIGSTOP)
         watch.wait_for(60, 60)
         fleet.procs["agent 2"].send_signal(signal.SIGCONT)
         status = fleet.wait_all(120)
-    finally:
-        watch.close()
-        fleet.stop()
     text = fleet.succeeded(status)
     assert "neighbour 2 is gone" in text and "neighbour 2 is back" in text, text
     assert "agent 2 is gone" in text and "agent 2 is back" in text, text
@@ -267,18 +262,13 @@ def test_two_neighbours_that_lost_each_other_meet_again(caplog, tmp_path: Path) 
 
 
 def test_a_killed_plant_is_restarted_and_the_run_finishes(tmp_path: Path) -> None:
-    port = free_port_base(8)
-    fleet, watch = Fleet(tmp_path, port, 120.0), StepWatch(port)
-    try:
+    with fleet_and_watch(tmp_path, 120.0) as (fleet, watch):
         fleet.start_all()
         watch.wait_for(50, 120)
         fleet.kill("plant")
         time.sleep(1.0)  # ten steps' worth of wall clock without a plant
         fleet.start("plant", "--resume")
         status = fleet.wait_all(120)
-    finally:
-        watch.close()
-        fleet.stop()
     text = fleet.succeeded(status)
     assert "the plant has gone; waiting for it" in text, text
     assert "plant: resuming at step" in text, text
