@@ -25,7 +25,7 @@ class Kind(StrEnum):
     STATE = "state"  # plant → agent i
     ADMM = "admm"  # agent i → agent j
     CMD = "cmd"  # agent i → plant (and the logger)
-    METRICS = "metrics"  # agent i → logger
+    METRICS = "metrics"  # agent i → plant and logger
     ALIVE = "alive"  # liveliness token of a role's process i
     SPLINE = "spline"  # agent i's queryable: its last plan, for a neighbour that rejoins
     STATUS = "status"  # plant → logger: vehicle i holds (its agent is gone), or no longer
