@@ -7,7 +7,6 @@ import os
 import random
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -22,6 +21,7 @@ from net.bus import ZenohBus
 from net.codec import encode
 from net.membership import Membership
 from net.messages import SCHEMA_VERSION, AdmmMsg, CmdMsg, StateMsg
+from sim.experiment import Ports
 from sim.inprocess import run_shells
 from sim.netcfg import zenoh_config
 from sim.scenario import load
@@ -30,22 +30,10 @@ CLI = [sys.executable, "-m", "sim.cli"]
 
 
 def free_port_base(count: int) -> int:
-    """A base port with `count` consecutive free ports on loopback."""
-    for _ in range(200):
-        base = random.randrange(20000, 60000)
-        socks = []
-        try:
-            for k in range(count):
-                s = socket.socket()
-                s.bind(("127.0.0.1", base + k))
-                socks.append(s)
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
+    """A base port with `count` consecutive free ports on loopback, taken below the
+    kernel's ephemeral range like an experiment's runs: there, the watching session's
+    own listener or any outgoing connection could take one before the fleet listens."""
+    return Ports().take(count)
 
 
 def fleet_args(port: int, duration: float, *extra: str) -> list[str]:
