@@ -31,6 +31,7 @@ from agents.problem import LocalLayout, Solver, horner
 from agents.sampled import Grid, SampledMarine, SampledModel, SampledUnicycle, shift_samples
 from agents.splines import apply
 from agents.sqp import NlpSpec
+from agents.warmstart import checked_map
 
 
 @dataclass(frozen=True)
@@ -76,6 +77,7 @@ class CollocationProblem:
         self.s_nodes = grid.tau
         self.flat = make_sampled(cfg, grid)
         self.layout = L = CollocationLayout(n, 2, m)
+        checked_map(h)  # refuses a map that would blow up, as for the splines
         self.shift_y, self.shift = self.flat.shift_y, shift_samples(n)
         self.s_at_dt = np.eye(n)[1]
         self._Gy, self._Gs = self.flat.command_maps

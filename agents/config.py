@@ -25,6 +25,11 @@ class HorizonConfig:
     # "spline": y_i, s_i as B-splines (§3.1); "collocation": sampled at every ΔT over
     # [0, T], the baseline of agents.collocation
     parametrisation: str = "spline"
+    # The warm start's shift map (agents.warmstart): "projected", stable at every ΔT, or
+    # "extrapolated", the first one, unstable below ΔT ≈ 0.9, kept for comparison runs,
+    # which also need check_warm_start = false.
+    warm_start: str = "projected"
+    check_warm_start: bool = True
 
 
 @dataclass(frozen=True)

@@ -22,18 +22,14 @@ import numpy as np
 
 from agents.config import ControllerConfig, SolverConfig
 from agents.flat import FlatModel, MarineFlat, UnicycleFlat
-from agents.splines import Basis, apply
+from agents.splines import Basis, apply, gauss
 from agents.sqp import GaussNewtonSQP, NlpSpec, Result
+from agents.warmstart import checked_map
 
 
 def quadrature(basis: Basis, per_interval: int) -> tuple[np.ndarray, np.ndarray]:
     """Gauss–Legendre nodes and weights on every knot interval of the basis."""
-    g, w = np.polynomial.legendre.leggauss(per_interval)
-    b = basis.breakpoints
-    lo, hi = b[:-1, None], b[1:, None]
-    nodes = (lo + hi) / 2 + (hi - lo) / 2 * g[None, :]
-    weights = (hi - lo) / 2 * w[None, :]
-    return nodes.ravel(), weights.ravel()
+    return gauss(basis.breakpoints, per_interval)
 
 
 def make_flat(cfg: ControllerConfig) -> FlatModel:
@@ -189,7 +185,7 @@ class LocalProblem:
         # (Algorithm 1), and the command is the spline itself.
         basis, h = self.flat.basis, self.cfg.horizon
         self.s_nodes = basis.greville
-        self.shift = self.shift_y = basis.shift_map(h.dt)
+        self.shift = self.shift_y = checked_map(h).M
         self.s_at_dt = basis.matrix(np.array([h.dt]))[0]
         self.command_degree = h.degree
 

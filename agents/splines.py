@@ -153,22 +153,61 @@ class Basis:
         p, t = self.degree, self.knots
         return np.array([t[j + 1 : j + p + 1].mean() for j in range(self.n)])
 
-    def shift_map(self, dt: float) -> np.ndarray:
-        """Warm start (Algorithm 1, Fig. 2): least-squares coefficients of τ ↦ c(τ + dt).
+    def polynomials(self, degree: int) -> np.ndarray:
+        """Coefficients (n, degree + 1) of 1, τ, …, τ^degree, exact for degree ≤ p."""
+        return self.fit_map(lambda tau: np.vander(tau, degree + 1, increasing=True))
 
-        Past the end of the horizon the affine part of c is extrapolated and the rest
-        held at its final value. Extrapolating the last cubic piece instead gives a map
-        of spectral radius above 1 (and norm about 2): harmless for y and s, which are
-        re-optimised every step, but the ADMM variables z are only relaxed, so their
-        map is iterated for the whole run, and the far end of the horizon drifted apart
-        after a few hundred steps. This map has spectral radius 1 and is exact on
-        affine functions, the shape of s and of z ≈ ρ s."""
+    @cached_property
+    def gram(self) -> np.ndarray:
+        """G with ∫_0^T c(τ)² dτ = cᵀ G c: the L2 norm of a spline by its coefficients."""
+        x, w = gauss(self.breakpoints, self.degree + 1)
+        E = self.matrix(x)
+        return E.T @ (w[:, None] * E)
+
+    def shift_map(self, dt: float, exact_degree: int = 2) -> tuple[np.ndarray, np.ndarray]:
+        """Warm start (Algorithm 1, Fig. 2): the coefficients of τ ↦ c(τ + dt) on [0, T].
+
+        c = a + r, with a the L2-orthogonal projection of c on the polynomials of degree
+        ≤ min(exact_degree, p) and r the rest. a is shifted exactly (a polynomial is its
+        own continuation past T); r is shifted with nothing past T; the sum is projected
+        back onto the basis orthogonally in L2[0, T] (G). Returns (M, V): the map, and the
+        polynomials it shifts exactly, an invariant subspace of M.
+
+        Why iterating M cannot blow up (docs/design.md, "Warm start"): in the basis of
+        V and its G-orthogonal complement M is block triangular. On V it is the exact
+        shift, eigenvalues 1. On the complement it is P_r Π Z: Z (shift, zero past T)
+        takes r to a function of L2 norm ‖r‖ over [dt, T] ≤ ‖r‖, and the orthogonal
+        projections Π and P_r never lengthen, so ‖P_r M P_r‖_G ≤ 1 for every dt: its
+        powers stay bounded and its eigenvalues inside the unit disc."""
+        T, p = self.domain[1], self.degree
+        b = self.breakpoints
+        cuts = np.unique(np.concatenate([b, b - dt, [T - dt]]))
+        # Gauss points on every piece where both c(τ) and c(τ + dt) are polynomials of
+        # degree p: the integrals below are exact.
+        x, w = gauss(cuts[(cuts >= 0) & (cuts <= T)], p + 1)
+        E, Es = self.matrix(x), self.matrix(x + dt)
+        inside = (x + dt <= T).astype(float)
+        shifted = E.T @ (w[:, None] * Es)  # past T the end pieces, exact for polynomials
+        cut = E.T @ ((w * inside)[:, None] * Es)
+        G = self.gram
+        V = self.polynomials(min(exact_degree, p))
+        Pa = V @ np.linalg.solve(V.T @ G @ V, V.T @ G)
+        M = np.linalg.solve(G, shifted @ Pa + cut @ (np.eye(self.n) - Pa))
+        return sparsified(M), V
+
+    def extrapolated_shift_map(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """The first warm start, kept for comparison runs (`horizon.warm_start =
+        "extrapolated"`): least-squares coefficients of c(τ + dt), the affine part of c
+        continued past T and the rest held at its final value. Exact on affine functions
+        (returned as V), but of spectral radius above 1 for ΔT below about 0.9 (1.038 at
+        0.5): iterated on z for a whole run, it blew the fleet apart after some
+        hundred seconds."""
         T = self.domain[1]
         cubic = self.fit_map(lambda tau: self.matrix(tau + dt))
         held = self.fit_map(lambda tau: self.matrix(np.minimum(tau + dt, T)))
-        V = np.column_stack([np.ones(self.n), self.greville])
+        V = self.polynomials(1)
         affine = V @ np.linalg.pinv(V)
-        return sparsified(cubic @ affine + held @ (np.eye(self.n) - affine))
+        return sparsified(cubic @ affine + held @ (np.eye(self.n) - affine)), V
 
 
 def common_basis(a: Basis, b: Basis, degree: int) -> Basis:
@@ -203,6 +242,14 @@ class Product:
     def __call__(self, x: Coeffs, y: Coeffs) -> Coeffs:
         F, Ea, Eb = self._maps
         return apply(F, apply(Ea, x) * apply(Eb, y))
+
+
+def gauss(breaks: np.ndarray, per_interval: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss–Legendre nodes and weights on every interval between `breaks`."""
+    g, w = np.polynomial.legendre.leggauss(per_interval)
+    lo, hi = breaks[:-1, None], breaks[1:, None]
+    nodes = (lo + hi) / 2 + (hi - lo) / 2 * g[None, :]
+    return nodes.ravel(), ((hi - lo) / 2 * w[None, :]).ravel()
 
 
 def sparsified(M: np.ndarray, rel: float = 1e-13) -> np.ndarray:

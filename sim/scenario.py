@@ -31,9 +31,11 @@ from agents.config import (
 )
 from agents.formation import edges, offsets
 from agents.paths import make_path
+from agents.warmstart import checked_map
 from net.codec import WIRE_DTYPES
 from net.link import LinkConfig
 from net.security import read_credentials, users
+from sim.verdict import VerdictConfig
 
 SCENARIO_DIR = FilePath(__file__).parent / "scenarios"
 
@@ -202,6 +204,7 @@ class Scenario:
     network: NetworkConfig = field(default_factory=NetworkConfig)
     security: SecurityConfig = field(default_factory=SecurityConfig)
     links: LinksConfig = field(default_factory=LinksConfig)
+    verdict: VerdictConfig = field(default_factory=VerdictConfig)
 
     @property
     def controller(self) -> ControllerConfig:
@@ -387,6 +390,10 @@ def check(s: Scenario) -> None:
         "horizon.parametrisation",
         f"must be spline or collocation, got {h.parametrisation!r}",
     )
+    try:
+        checked_map(h)
+    except ValueError as e:
+        raise ScenarioError(f"horizon.warm_start: {e}") from None
     if h.parametrisation == "collocation":
         need(
             abs(h.T / h.dt - round(h.T / h.dt)) < 1e-9,
@@ -485,6 +492,11 @@ def check(s: Scenario) -> None:
             "security.tls_ca",
             f"no such file {s.security.tls_ca!r}",
         )
+    v = s.verdict
+    need(v.settle >= 0, "verdict.settle", "must not be negative")
+    for name in ("path_error", "spread", "fallbacks"):
+        lo, hi = getattr(v, f"degraded_{name}"), getattr(v, f"diverged_{name}")
+        need(0 < lo <= hi, f"verdict.degraded_{name}", f"must lie in (0, verdict.diverged_{name}]")
     n = s.vehicles
     ini = s.initial
     need(

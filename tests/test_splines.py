@@ -68,16 +68,19 @@ def test_conversion_into_a_larger_space_is_exact() -> None:
     assert np.abs(big.matrix(TAU) @ (M @ (D @ c)) - b.matrix(TAU, 1) @ c).max() < 1e-9
 
 
-def test_shift_map_is_exact_on_affine_functions_and_never_expands() -> None:
+def test_shift_map_is_exact_on_quadratics_and_follows_the_old_spline() -> None:
     b = Basis.clamped_uniform(50.0, 10, 3)
-    S = b.shift_map(1.5)
-    c = 3.0 - 2.0 * b.greville  # τ ↦ 3 − 2τ
-    assert np.abs(b.matrix(TAU) @ (S @ c) - (3.0 - 2.0 * (TAU + 1.5))).max() < 1e-10
-    assert np.abs(np.linalg.eigvals(S)).max() <= 1.0 + 1e-9
-    # Within the old horizon the shift follows the old spline closely.
-    c = rng.normal(size=b.n) * 0.1 + b.greville
-    inside = TAU <= 40.0
-    assert np.abs((b.matrix(TAU) @ (S @ c) - b.matrix(TAU + 1.5) @ c)[inside]).max() < 0.1
+    S, V = b.shift_map(1.5)
+    assert V.shape == (b.n, 3)
+    for f in (lambda t: 3.0 - 2.0 * t, lambda t: 1.0 + 0.5 * t - 0.01 * t**2):
+        c = b.fit_map(lambda t, f=f: f(t)[:, None]).ravel()
+        assert np.abs(b.matrix(TAU) @ (S @ c) - f(TAU + 1.5)).max() < 1e-10
+    # Away from the end, the shift follows a smooth spline closely: sin(τ/10) to 1.2e-3
+    # on [0, 30] at ΔT = 1.5 (measured); the rest of its error is the cut past T.
+    c = b.fit_map(lambda t: np.sin(0.1 * t)[:, None]).ravel()
+    near = TAU <= 30.0
+    err = np.abs((b.matrix(TAU) @ (S @ c) - b.matrix(TAU + 1.5) @ c)[near]).max()
+    assert err < 3e-3
 
 
 def test_greville_coefficients_represent_identity() -> None:
