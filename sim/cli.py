@@ -305,6 +305,16 @@ def _steps(scn, duration: float | None) -> int:
     return round(duration / scn.horizon.dt)
 
 
+def _verdict_status(summary: dict | None) -> int:
+    """The exit status of a finished run: non-zero when its verdict is `diverged`."""
+    from sim.verdict import DIVERGED
+
+    if summary and summary["status"] == "diverged":
+        print("flotilla: the run diverged (summary.json names the rule)", file=sys.stderr)
+        return DIVERGED
+    return 0
+
+
 def _logging() -> None:
     import logging
 
@@ -408,7 +418,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
                 }
             )
         )
-    return status
+    return status or _verdict_status(report.summary)
 
 
 def cmd_router(args: argparse.Namespace) -> int:
@@ -721,7 +731,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(f"wrote {args.out}/summary.json, timeseries.npz, plane.png, errors.png")
     if args.save:
         print(f"wrote {args.save}")
-    return 0
+    return _verdict_status(summary)
 
 
 def cmd_compose(args: argparse.Namespace) -> int:

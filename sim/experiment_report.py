@@ -28,6 +28,7 @@ COLUMNS = [
     "run",
     "label",
     "status",
+    "verdict",
     "mode",
     "speed",
     "duration",
@@ -165,6 +166,7 @@ def measure(sweep: Sweep, res: RunResult) -> dict:
     first = math.ceil(sweep.settle / scn.horizon.dt - 1e-9)
     row["missed_deadlines_late"] = sum(len(m) for m in rep["missed"][first:])
     row["fallbacks"] = summary["fleet"]["fallbacks"]
+    row["verdict"] = summary["status"]
     t, err, s = ts["t"], ts["path_error"], ts["s"]
     settled, conv = t >= sweep.settle, t >= sweep.converge_after
     if settled.any():
@@ -191,11 +193,12 @@ def _fmt(v: object, spec: str) -> str:
 
 
 def markdown_table(sweep: Sweep, rows: list[dict]) -> str:
-    head = ["run", *sweep.keys, "status", *(title for _, title, _ in _TABLE)]
+    head = ["run", *sweep.keys, "status", "verdict", *(title for _, title, _ in _TABLE)]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [str(r["run"]), *(str(r.get(k, "")) for k in sweep.keys)]
         cells.append("ok" if r["status"] == 0 else f"exit {r['status']}")
+        cells.append(str(r["verdict"]) if isinstance(r.get("verdict"), str) else "")
         cells += [_fmt(r.get(k), spec) for k, _, spec in _TABLE]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -100,7 +100,7 @@ class Journal:
                 "X": X,
                 "plans": [_plan(p) for p in plans],
                 "samples": {a: getattr(samples, a) for a in ("t", "q", "u", "s", "s_dot")},
-                "recs": [[r.solve_ms, r.fallback, r.iterations] for r in recs],
+                "recs": [[r.solve_ms, r.fallback, r.iterations, r.holding, r.late] for r in recs],
             }
         )
 
@@ -130,7 +130,10 @@ def read(path: Path, header: dict) -> tuple[Resumed | None, int]:
             for rec in unpacker:
                 plans = [_unplan(p) for p in rec["plans"]]
                 samples = Samples(**rec["samples"])
-                recs = [StepRecord(float(a), bool(b), int(c)) for a, b, c in rec["recs"]]
+                recs = [
+                    StepRecord(float(a), bool(b), int(c), bool(d), bool(e))
+                    for a, b, c, d, e in rec["recs"]
+                ]
                 runlog.add(samples, recs, plans)
                 last = (rec["k"], rec["X"], plans)
                 end = unpacker.tell()

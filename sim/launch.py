@@ -25,6 +25,7 @@ from net.bus import ZenohBus
 from net.membership import Membership
 from sim.netcfg import zenoh_config
 from sim.scenario import Scenario
+from sim.verdict import DIVERGED
 
 _PR_SET_PDEATHSIG = 1
 # What a logger prints once it listens (sim.logger.run_logger).
@@ -95,7 +96,7 @@ def launch(
         out.write(f"flotilla launch: started {pids}\n")
         _report_ready(scn, children, stop, out)
         status = _supervise(children, stop, received, out)
-        if status == 0:
+        if status in (0, DIVERGED):
             _let_finish(watching)
         return status
     finally:
@@ -182,6 +183,11 @@ def _supervise(children: list[Child], stop: threading.Event, received: list[int]
             rc = c.proc.poll()
             if rc is None:
                 continue
+            if c is plant and rc == DIVERGED:
+                # The run is over and its outputs written; the agents leave as usual.
+                code = _finish(children, out)
+                out.write("flotilla launch: the run diverged: see the plant's verdict\n")
+                return code or DIVERGED
             if rc != 0:
                 out.write(
                     f"flotilla launch: {c.name} (pid {c.proc.pid}) died: "

@@ -49,6 +49,7 @@ from sim.blueprint import blueprint
 from sim.runner import Fleet
 from sim.scenario import Scenario
 from sim.summary import desired
+from sim.verdict import Monitor
 
 log = logging.getLogger("flotilla.logger")
 
@@ -201,6 +202,7 @@ class StepLogger:
         self._rows: defaultdict[str, list] = defaultdict(list)
         self._metric_steps: list[int] = []
         self._metric_rows: defaultdict[str, list] = defaultdict(list)
+        self.verdict = Monitor(scn.verdict, self.N)
         self._static(duration)
 
     def _static(self, duration: float) -> None:
@@ -258,8 +260,11 @@ class StepLogger:
         B = self.basis.matrix(tau)
         return np.einsum("in,in->i", B, np.stack([p.s for p in plans]))
 
-    def log_step(self, k: int, states: list[StateMsg], plans: list[CmdMsg]) -> None:
-        """Buffer step k's rows; `send` logs them."""
+    def log_step(
+        self, k: int, states: list[StateMsg], plans: list[CmdMsg], holding: list[bool] | None = None
+    ) -> None:
+        """Buffer step k's rows; `send` logs them. The run's verdict (sim.verdict) is
+        judged here too, and each time it worsens that is an event."""
         x = np.stack([m.x for m in states])
         q = self.controlled_point(x)
         s = self.path_parameter(k, plans)
@@ -283,6 +288,12 @@ class StepLogger:
         for p in plans:
             if p.fallback:
                 self.event(k, f"agent {p.sender}: solver failed, previous plan re-issued", "WARN")
+        fallback = np.array([p.fallback for p in plans])
+        held = np.array(holding if holding is not None else [False] * self.N)
+        for f in self.verdict.update(k * self.dt, np.linalg.norm(e, axis=-1), s, fallback, held):
+            agents = ", ".join(str(a) for a in f.agents)
+            level = "ERROR" if f.status == "diverged" else "WARN"
+            self.event(k, f"run {f.status}: {f.rule} (agents {agents})", level)
 
     def log_metrics(self, k: int, metrics: list[MetricsMsg | None]) -> None:
         """Buffer one step's metrics; an agent whose metrics never came is a gap (NaN)."""
@@ -518,7 +529,12 @@ class FleetLogger:
             self._give_up(j)
         pieces = self._pending.pop(k)
         order = range(self.N)
-        self.rows.log_step(k, [pieces.states[i] for i in order], [pieces.plans[i] for i in order])
+        self.rows.log_step(
+            k,
+            [pieces.states[i] for i in order],
+            [pieces.plans[i] for i in order],
+            list(self._holding),
+        )
         self.logged.append(k)
         self.last = k
 

@@ -178,7 +178,10 @@ def run_plant(
         with gate:
             X, samples = plant.advance(X, t, plans)
         t_done = time.perf_counter()
-        records = [StepRecord(0.0, i in late or plans[i].fallback, 0) for i in range(N)]
+        records = [
+            StepRecord(0.0, i in late or plans[i].fallback, 0, i in roster.inactive, i in late)
+            for i in range(N)
+        ]
         runlog.add(samples, records, list(plans))
         if record is not None:
             record.step(k, X, plans, samples, records)

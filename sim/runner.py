@@ -3,6 +3,7 @@ lockstep, exchanging exactly the messages the networked run exchanges (DESIGN §
 
 from __future__ import annotations
 
+import random
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -12,6 +13,9 @@ from agents.central import CentralCore
 from agents.core import AgentCore, Memory, Plan
 from agents.formation import edges, neighbours, offsets
 from agents.paths import Path, make_path
+from net.codec import WIRE_DTYPES, encode
+from net.link import link_seed, lockstep_fate
+from net.messages import AdmmMsg
 from sim.plant import PlantCore, Samples
 from sim.scenario import Scenario
 
@@ -39,6 +43,8 @@ class StepRecord:
     solve_ms: float
     fallback: bool
     iterations: int
+    holding: bool = False  # its agent is gone: the vehicle flies its last plan, then holds
+    late: bool = False  # its command missed the step's deadline (counted in `fallback` too)
 
 
 @dataclass
@@ -62,16 +68,43 @@ class RunLog:
         cat["solve_ms"] = np.array([[r.solve_ms for r in rs] for rs in self.steps])
         cat["fallback"] = np.array([[r.fallback for r in rs] for rs in self.steps])
         cat["iterations"] = np.array([[r.iterations for r in rs] for rs in self.steps])
+        cat["holding"] = np.array([[r.holding for r in rs] for rs in self.steps])
+        cat["late"] = np.array([[r.late for r in rs] for rs in self.steps])
         return cat
 
 
-def exchange(outboxes: list[dict[int, np.ndarray]]) -> list[dict[int, np.ndarray]]:
-    """Deliver every w_i→j: inbox j gets {i: w_i→j}."""
+Arrives = Callable[[int, int, int, int, np.ndarray], bool]
+
+
+def exchange(
+    outboxes: list[dict[int, np.ndarray]], arrives: Arrives | None = None, k: int = 0, r: int = 0
+) -> list[dict[int, np.ndarray]]:
+    """Deliver every w_i→j: inbox j gets {i: w_i→j}, unless `arrives(i, j, k, r, w)` says
+    the emulated link lost it."""
     inboxes: list[dict[int, np.ndarray]] = [{} for _ in outboxes]
     for i, box in enumerate(outboxes):
         for j, w in box.items():
-            inboxes[j][i] = w
+            if arrives is None or arrives(i, j, k, r, w):
+                inboxes[j][i] = w
     return inboxes
+
+
+def lockstep_links(scn: Scenario) -> Arrives | None:
+    """The scenario's emulated links as the lockstep agents apply them (net.link): the
+    same seeded generator per link and one draw per packet in the same order, so the
+    same packets are lost as in a networked lockstep run."""
+    if not scn.links.active:
+        return None
+    budget = scn.network.realtime_fraction * scn.horizon.dt
+    wire = WIRE_DTYPES[scn.network.encoding]
+    rngs: dict[tuple[int, int], random.Random] = {}
+
+    def arrives(i: int, j: int, k: int, r: int, w: np.ndarray) -> bool:
+        rng = rngs.setdefault((i, j), random.Random(link_seed(scn.links.seed, i, j)))
+        payload = encode(AdmmMsg(k, r, i, j, w), wire)
+        return lockstep_fate(scn.links.link(i, j), rng, payload, budget, k * scn.horizon.dt)
+
+    return arrives
 
 
 def init_rounds(scn: Scenario) -> int:
@@ -85,8 +118,9 @@ def simulate(
     on_step: Callable[[int, RunLog], None] | None = None,
     solve_hook: Callable[[int, int, AgentCore], None] | None = None,
 ) -> RunLog:
-    """Distributed run: one relaxed-ADMM round per MPC step. `solve_hook(k, i, core)`
-    runs before agent i's solve at step k (tests use it to break a solver)."""
+    """Distributed run: one relaxed-ADMM round per MPC step, over the scenario's emulated
+    links. `solve_hook(k, i, core)` runs before agent i's solve at step k (tests use it
+    to break a solver)."""
     fleet = Fleet(scn)
     cfg = scn.controller
     # One problem per agent, as in the networked run: the QP solver keeps its working
@@ -100,6 +134,7 @@ def simulate(
     mems: list[Memory] = [c.start(x, scn.run.s_init) for c, x in zip(cores, X, strict=True)]
     steps = round((duration or scn.run.duration) / scn.horizon.dt)
     log = RunLog()
+    arrives = lockstep_links(scn)
     for k in range(steps):
         t = k * scn.horizon.dt
         rounds = init_rounds(scn) if k == 0 else 1
@@ -109,7 +144,7 @@ def simulate(
                 if solve_hook:
                     solve_hook(k, i, core)
                 outs.append(core.plan(mems[i], X[i], t, k, advance=k > 0 and r == 0))
-            inboxes = exchange([o.outbox for o in outs])
+            inboxes = exchange([o.outbox for o in outs], arrives, k, r)
             mems = [c.absorb(o.memory, box) for c, o, box in zip(cores, outs, inboxes, strict=True)]
         plans = [o.plan for o in outs]
         X, samples = plant.advance(X, t, plans)

@@ -8,6 +8,7 @@ from agents.flat import MarineFlat, UnicycleFlat
 from agents.problem import make_flat
 from sim.runner import Fleet
 from sim.scenario import Scenario
+from sim.verdict import describe, judge_run
 
 
 def desired(fleet: Fleet, s: np.ndarray) -> np.ndarray:
@@ -59,6 +60,7 @@ def summarize(
             }
         )
     spread = ts["s"].max(axis=1) - ts["s"].min(axis=1)
+    verdict = step_verdict(scn, ts, arrays)
     fleet = {
         "max_consensus_spread_after_60s": float(spread[late].max()) if late.any() else None,
         "closed_loop_cost": float((stage * dt_s).sum()),
@@ -72,6 +74,8 @@ def summarize(
         "steps": int(solve.shape[0]),
     }
     return {
+        "status": verdict["status"],
+        "verdict": verdict,
         "scenario": scn.run.name,
         "vehicle": scn.run.vehicle,
         "duration": float(t[-1] - t[0] + dt_s[-1]),
@@ -79,6 +83,18 @@ def summarize(
         "agents": agents,
         "fleet": fleet,
     }
+
+
+def step_verdict(scn: Scenario, ts: dict[str, np.ndarray], arrays: dict[str, np.ndarray]) -> dict:
+    """sim.verdict's judgement, one row a step: the largest path error within the step,
+    s at its start, and whether the agent's solver failed (a command that came late is
+    the network's or the agent's delay, not a failed solve)."""
+    K, N = arrays["fallback"].shape
+    sub = len(ts["t"]) // K
+    err = ts["path_error"][: K * sub].reshape(K, sub, N).max(axis=1)
+    failed = arrays["fallback"] & ~arrays["late"]
+    s = ts["s"][::sub][:K]
+    return judge_run(scn.verdict, ts["t"][::sub][:K], err, s, failed, arrays["holding"])
 
 
 def table(summary: dict) -> str:
@@ -97,4 +113,5 @@ def table(summary: dict) -> str:
         f"closed-loop cost = {f['closed_loop_cost']:.4f}, "
         f"barycenter speed error = {f['max_barycenter_speed_error_after_60s']}"
     )
+    rows.append(describe(summary["verdict"]))
     return "\n".join(rows)

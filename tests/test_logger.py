@@ -178,10 +178,10 @@ def test_an_in_process_run_of_the_unicycles_records_the_same(tmp_path: Path) -> 
     assert (np.linalg.norm(plans[:, :, -1] - plans[:, :, 0], axis=-1) > 10).all()
 
 
-def memory_logger(rrd: Path):
+def memory_logger(rrd: Path, overrides: tuple[str, ...] = ()):
     """A marine logger recording to `rrd`, on an in-memory bus; returns it, the recording,
     a bus to publish on, the call that ends it, and the fleet's initial states."""
-    scn = load("marine")
+    scn = load("marine", overrides)
     rec, _ = open_recording(scn, Sinks(save=rrd))
     logger = FleetLogger(scn, rec, 10.0)
     hub = MemoryHub()
@@ -239,6 +239,25 @@ def test_bad_packets_are_dropped_and_gaps_fallbacks_drops_reported(tmp_path: Pat
         (2, "agent 1: 2 packets dropped (2 in all)"),
         (2, "agent 4: solver failed, previous plan re-issued"),
     ]
+
+
+def test_the_logger_shows_the_verdict_each_time_it_worsens(tmp_path: Path) -> None:
+    """Vehicles that stand still fall ever further behind their slots: once the verdict
+    judges (settle = 2 s here), the run is diverged at once, and that is an event."""
+    logger, rec, bus, finish, X = memory_logger(tmp_path / "v.rrd", ("verdict.settle=2.0",))
+    for k in range(5):
+        for i in range(N):
+            bus.publish(keys.state("marine", i), encode(StateMsg(k, float(k), i, X[i])))
+            bus.publish(keys.cmd("marine", i), encode(standing_plan(X, k, i)))
+    finish()
+    rec.disconnect()
+    assert logger.logged == [0, 1, 2, 3, 4]
+    rows = read_rrd(tmp_path / "v.rrd")
+    events = [(k, text) for k, r in rows["/events"] for text in r["TextLog:text"]]
+    assert len(events) == 1, events
+    k, text = events[0]
+    assert k == 2 and text.startswith("run diverged: path error"), events
+    assert logger.rows.verdict.status == "diverged"
 
 
 def _period(output: str) -> tuple[float, float, int]:
