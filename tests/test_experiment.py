@@ -50,6 +50,7 @@ def test_a_tiny_sweep_writes_results_plots_and_report(tmp_path: Path) -> None:
     clean, lossy = sorted(rows, key=lambda r: float(r["links.loss"]))
     for r in rows:
         assert r["status"] == "0" and r["vehicles"] == "6" and r["links"] == "12"
+        assert r["verdict"] == "ok"  # sim.verdict, from the run's summary.json
         assert float(r["bytes_per_packet"]) > 100  # 13 float64 coefficients and a header
         assert float(r["bytes_per_s_per_link"]) > 0
         assert float(r["round_ms_p99"]) >= float(r["round_ms_median"]) >= 0

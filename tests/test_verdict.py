@@ -128,3 +128,24 @@ def test_simulate_exits_zero_on_an_ok_run(tmp_path: Path) -> None:
     r, summary = _simulate(tmp_path)
     assert r.returncode == 0, r.stderr
     assert summary["status"] == "ok" and "verdict: ok" in r.stdout
+
+
+def test_launch_lets_the_fleet_leave_and_exits_non_zero_on_a_diverged_run(tmp_path: Path) -> None:
+    from tests.test_runtime import CLI, free_port_base
+
+    out = tmp_path / "launch"
+    args = ["launch", "unicycle", "--duration", "3", "--lockstep", "--out", str(out)]
+    for item in (
+        f"network.port={free_port_base(8)}",
+        "formation.vehicles=3",
+        "admm.K_init=2",
+        "verdict.settle=1.0",
+        "verdict.degraded_path_error=1e-9",
+        "verdict.diverged_path_error=1e-9",
+    ):
+        args += ["--set", item]
+    r = subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=300)
+    assert r.returncode == DIVERGED, r.stdout[-3000:]
+    assert "verdict: diverged: path error" in r.stdout
+    assert "run complete" in r.stdout and "the run diverged" in r.stdout
+    assert json.loads((out / "summary.json").read_text())["status"] == "diverged"
