@@ -14,7 +14,7 @@ from agents.core import Plan
 from agents.flat import Frame, rotation
 from agents.paths import LocalFit, Path
 from agents.problem import CentralProblem, packed, sqrt_psd
-from agents.warmstart import carried_map
+from agents.warmstart import warm_start
 
 
 @dataclass(frozen=True)
@@ -36,7 +36,7 @@ class CentralCore:
         basis = self.flat.basis
         h = cfg.horizon
         self.fit = LocalFit(h.s_T, h.m, h.fit_nodes, h.fit_weight_length)
-        self.shift = carried_map(h).M
+        self.shift = warm_start(h).s.M
         self.s_at_dt = basis.matrix(np.array([cfg.horizon.dt]))[0]
         self.Q_half = sqrt_psd(np.asarray(cfg.cost.Q_p, float))
 

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field, replace
 
 import casadi as ca
 import numpy as np
+import scipy.sparse as sp
 
 from agents.command import samples
 from agents.config import ControllerConfig
@@ -31,7 +32,7 @@ from agents.problem import LocalLayout, Solver, horner
 from agents.sampled import Grid, SampledMarine, SampledModel, SampledUnicycle, shift_samples
 from agents.splines import apply
 from agents.sqp import NlpSpec
-from agents.warmstart import checked_map
+from agents.warmstart import checked
 
 
 @dataclass(frozen=True)
@@ -77,8 +78,9 @@ class CollocationProblem:
         self.s_nodes = grid.tau
         self.flat = make_sampled(cfg, grid)
         self.layout = L = CollocationLayout(n, 2, m)
-        checked_map(h)  # refuses a map that would blow up, as for the splines
+        ws = checked(h)  # refuses maps that would blow up, as for the splines
         self.shift_y, self.shift = self.flat.shift_y, shift_samples(n)
+        self.shift_e = sp.csr_matrix(ws.e.M)
         self.s_at_dt = np.eye(n)[1]
         self._Gy, self._Gs = self.flat.command_maps
         self.command_degree = self.flat.command_degree

@@ -89,6 +89,7 @@ class AgentCore:
         h = cfg.horizon
         self.fit = LocalFit(h.s_T, h.m, h.fit_nodes, h.fit_weight_length)
         self.shift, self.shift_y = self.problem.shift, self.problem.shift_y
+        self.shift_e = self.problem.shift_e
         self.s_at_dt = self.problem.s_at_dt
         self.Q_half = sqrt_psd(np.asarray(cfg.cost.Q_p, float))
         L = self.problem.layout
@@ -124,9 +125,18 @@ class AgentCore:
         the current horizon instead of lagging behind it."""
         Y, S, z = mem.Y, mem.S, mem.z
         for _ in range(steps):
-            Y, S = self.shift_y @ Y, self.shift @ S
-            z = {j: self.shift @ v for j, v in z.items()}
+            Y, S_next = self.shift_y @ Y, self.shift @ S
+            z, S = self.moved_z(z, S, S_next), S_next
         return replace(mem, Y=Y, S=S, z=z)
+
+    def moved_z(
+        self, z: dict[int, np.ndarray], S: np.ndarray, S_next: np.ndarray
+    ) -> dict[int, np.ndarray]:
+        """Every z_i[j] onto the next horizon, as ρ s_i and the rest e_i[j] = z_i[j] − ρ s_i:
+        ρ s_i by s's own move S → S_next, e by a map that keeps only constants, so that a
+        disagreement circulating along a cycle of the graph cannot grow (agents.warmstart)."""
+        rho = self.cfg.admm.rho
+        return {j: rho * S_next + self.shift_e @ (v - rho * S) for j, v in z.items()}
 
     def with_neighbours(self, mem: Memory, active: set[int]) -> Memory:
         """The memory for the graph minus the neighbours not in `active` (declared dead):
@@ -142,7 +152,7 @@ class AgentCore:
         if advance:
             s0 = float(self.s_at_dt @ mem.S)
             Y, S = self.shift_y @ mem.Y, self.shift @ mem.S
-            z = {j: self.shift @ v for j, v in mem.z.items()}
+            z = self.moved_z(mem.z, mem.S, S)
         else:
             s0, Y, S, z = float(mem.S[0]), mem.Y, mem.S, mem.z
         frame = self.flat.frame(x)

@@ -24,7 +24,7 @@ from agents.config import ControllerConfig, SolverConfig
 from agents.flat import FlatModel, MarineFlat, UnicycleFlat
 from agents.splines import Basis, apply, gauss
 from agents.sqp import GaussNewtonSQP, NlpSpec, Result
-from agents.warmstart import checked_map
+from agents.warmstart import checked
 
 
 def quadrature(basis: Basis, per_interval: int) -> tuple[np.ndarray, np.ndarray]:
@@ -181,11 +181,14 @@ class LocalProblem:
         self.solver = Solver(NlpSpec(x, p, r, phi, ca.SX(g), lbg, ubg), self.cfg.solver)
         self.n_g = self.solver.n_g
         # What agents.core needs of a parametrisation (see agents.collocation): s_i's
-        # coefficients sit at the Greville abscissae, one shift map serves y, s and z
-        # (Algorithm 1), and the command is the spline itself.
+        # coefficients sit at the Greville abscissae, one shift map serves y and s, and
+        # another z − ρ s (Algorithm 1, agents.warmstart), and the command is the spline
+        # itself.
         basis, h = self.flat.basis, self.cfg.horizon
         self.s_nodes = basis.greville
-        self.shift = self.shift_y = checked_map(h).M
+        ws = checked(h)
+        self.shift = self.shift_y = ws.s.M
+        self.shift_e = ws.e.M
         self.s_at_dt = basis.matrix(np.array([h.dt]))[0]
         self.command_degree = h.degree
 

@@ -1,10 +1,21 @@
-"""The warm start's map, which every agent iterates on what it carries from one MPC
-step to the next, and the check that it cannot blow up (Algorithm 1).
+"""The warm start's maps, which every agent iterates on what it carries from one MPC
+step to the next, and the check that they cannot blow up (Algorithm 1).
 
 y and s are re-solved every step, so their warm start only has to be a good guess. The
-ADMM variables z are not: each step shifts them onto the new horizon and relaxes them
-(29), so the shift map M is applied to them once a step for the whole run, and any
-eigenvalue of M above 1 compounds. A scenario whose map has one is refused.
+ADMM variables z are not: each step moves them onto the new horizon and relaxes them
+(29), so whatever moves them is applied once a step for the whole run. They are moved
+in two parts, z_i[j] = ρ s_i + e_i[j]:
+
+- ρ s_i with `s`, the map of s itself, which keeps quadratics exactly (the shape of s
+  over a horizon in which the fleet speeds up or slows down);
+- the rest e_i[j], ADMM's memory of disagreement, with `e`, which keeps only constants
+  exactly. Along a cycle of the graph, e can hold a mode that cancels in every
+  agent's Σ_j z_i[j], so no local problem ever sees or damps it; it is moved by this
+  map alone, step after step. A map exact on ramps or quadratics is a Jordan block
+  there and grows such a mode like k or k² (measured with 20 % loss: 1.4 and 41 after
+  1000 steps); exact on constants only, it stays put (5e-3).
+
+A scenario whose maps have a spectral radius above 1 is refused.
 """
 
 from __future__ import annotations
@@ -12,19 +23,23 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 from agents.config import HorizonConfig
 from agents.sampled import shift_samples
 from agents.splines import Basis
 
-# Round-off allowance on the spectral radius; the stable maps measure ≤ 1 − 1e-3.
+# Round-off allowance on the spectral radius; the stable maps measure ≤ 1 − 1e-3 off
+# their polynomials.
 RADIUS_TOLERANCE = 1e-9
 WARM_STARTS = ("projected", "extrapolated")
+# The polynomials each map keeps exactly: s, and z − ρ s (see the module's docstring).
+S_DEGREE, E_DEGREE = 2, 0
 
 
 @dataclass(frozen=True, eq=False)
 class CarriedMap:
-    """M, iterated on the coefficients of z (and of y and s), and the polynomials it
+    """M, iterated on coefficients from one step to the next, and the polynomials it
     shifts exactly (the columns of V, an invariant subspace: M V = V C)."""
 
     M: np.ndarray
@@ -38,8 +53,7 @@ class CarriedMap:
         would scatter by ε^(1/3) (6e-6), so C's eigenvalues are read off its diagonal."""
         Q, _ = np.linalg.qr(self.V, mode="complete")
         k = self.V.shape[1]
-        Vp = np.linalg.pinv(self.V)
-        C = Vp @ self.M @ self.V
+        C = np.linalg.pinv(self.V) @ self.M @ self.V
         invariant = np.linalg.norm(self.M @ self.V - self.V @ C) <= 1e-9 * np.linalg.norm(self.V)
         if not invariant or np.abs(np.tril(C, -1)).max(initial=0.0) > 1e-9:
             return float(np.abs(np.linalg.eigvals(self.M)).max())
@@ -48,30 +62,46 @@ class CarriedMap:
         return float(max(np.abs(np.diag(C)).max(), rest))
 
 
-def carried_map(h: HorizonConfig) -> CarriedMap:
-    """The map of the scenario's parametrisation and `horizon.warm_start`."""
+@dataclass(frozen=True, eq=False)
+class WarmStart:
+    """`s` moves y and s (and the ρ s part of z); `e` moves z − ρ s."""
+
+    s: CarriedMap
+    e: CarriedMap
+
+
+def warm_start(h: HorizonConfig) -> WarmStart:
+    """The maps of the scenario's parametrisation and `horizon.warm_start`."""
     if h.parametrisation == "collocation":
         n = round(h.T / h.dt) + 1
-        tau = h.dt * np.arange(n)
-        return CarriedMap(shift_samples(n).toarray(), np.vander(tau, 2, increasing=True))
+        V = np.vander(h.dt * np.arange(n), 2, increasing=True)
+        # Drop the first sample; extrapolate the last linearly (s), or hold it (e).
+        held = sp.eye(n, k=1, format="lil")
+        held[n - 1, n - 1] = 1.0
+        return WarmStart(
+            CarriedMap(shift_samples(n).toarray(), V), CarriedMap(held.toarray(), V[:, :1])
+        )
     basis = Basis.clamped_uniform(h.T, h.breakpoints - 1, h.degree)
     if h.warm_start == "extrapolated":
-        return CarriedMap(*basis.extrapolated_shift_map(h.dt))
-    return CarriedMap(*basis.shift_map(h.dt))
+        old = CarriedMap(*basis.extrapolated_shift_map(h.dt))
+        return WarmStart(old, old)
+    return WarmStart(
+        CarriedMap(*basis.shift_map(h.dt, S_DEGREE)), CarriedMap(*basis.shift_map(h.dt, E_DEGREE))
+    )
 
 
-def checked_map(h: HorizonConfig) -> CarriedMap:
-    """`carried_map`, refused with the reason where its spectral radius exceeds 1 (unless
-    `horizon.check_warm_start = false`, for comparison runs of an unstable map)."""
+def checked(h: HorizonConfig) -> WarmStart:
+    """`warm_start`, refused with the reason where a map's spectral radius exceeds 1
+    (unless `horizon.check_warm_start = false`, for comparison runs of an unstable map)."""
     if h.warm_start not in WARM_STARTS:
         raise ValueError(f"must be one of {', '.join(WARM_STARTS)}, got {h.warm_start!r}")
-    cm = carried_map(h)
-    r = cm.radius
+    ws = warm_start(h)
+    r = max(ws.s.radius, ws.e.radius)
     if r > 1 + RADIUS_TOLERANCE and h.check_warm_start:
         raise ValueError(
             f"the {h.warm_start} warm start at ΔT = {h.dt:g} has spectral radius {r:.6f} > 1: "
-            f"z, shifted by it every step, would grow like {r:.4f}^k and the fleet come "
+            f"z, moved by it every step, would grow like {r:.4f}^k and the fleet come "
             f'apart; use horizon.warm_start = "projected" (or set '
             f"horizon.check_warm_start = false to run it anyway, for comparison)"
         )
-    return cm
+    return ws

@@ -31,7 +31,7 @@ from agents.config import (
 )
 from agents.formation import edges, offsets
 from agents.paths import make_path
-from agents.warmstart import checked_map
+from agents.warmstart import checked
 from net.codec import WIRE_DTYPES
 from net.link import LinkConfig
 from net.security import read_credentials, users
@@ -391,7 +391,7 @@ def check(s: Scenario) -> None:
         f"must be spline or collocation, got {h.parametrisation!r}",
     )
     try:
-        checked_map(h)
+        checked(h)
     except ValueError as e:
         raise ScenarioError(f"horizon.warm_start: {e}") from None
     if h.parametrisation == "collocation":

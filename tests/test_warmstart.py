@@ -7,26 +7,33 @@ import pytest
 
 from agents.config import HorizonConfig
 from agents.splines import Basis
-from agents.warmstart import CarriedMap, carried_map, checked_map
+from agents.warmstart import E_DEGREE, S_DEGREE, CarriedMap, checked, warm_start
 from sim.scenario import ScenarioError, load
 
 DTS = (0.05, 0.1, 0.2, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0)
 
 
 @pytest.mark.parametrize("dt", DTS)
-def test_the_projected_map_has_spectral_radius_one(dt: float) -> None:
-    cm = checked_map(HorizonConfig(dt=dt))
-    assert cm.radius <= 1 + 1e-9
-    # The plain eigenvalue solver agrees up to the Jordan block's ε^(1/3) scatter.
-    assert np.abs(np.linalg.eigvals(cm.M)).max() <= 1 + 1e-4
+def test_the_projected_maps_have_spectral_radius_one(dt: float) -> None:
+    ws = checked(HorizonConfig(dt=dt))
+    for cm in (ws.s, ws.e):
+        assert cm.radius <= 1 + 1e-9
+        # The plain eigenvalue solver agrees up to the Jordan block's ε^(1/3) scatter.
+        assert np.abs(np.linalg.eigvals(cm.M)).max() <= 1 + 1e-4
+    # z − ρ s keeps only constants: no Jordan block, so its powers stay bounded.
+    assert ws.e.V.shape[1] == 1
+    assert np.linalg.norm(np.linalg.matrix_power(ws.e.M, 3000), 2) < 10
 
 
+@pytest.mark.parametrize("degree", (S_DEGREE, E_DEGREE))
 @pytest.mark.parametrize("dt", DTS)
-def test_powers_of_the_projected_map_stay_bounded_off_the_polynomials(dt: float) -> None:
+def test_powers_of_the_projected_map_stay_bounded_off_the_polynomials(
+    dt: float, degree: int
+) -> None:
     """The part that is not a polynomial shrinks in the L2 norm (the G-norm) every step:
     ‖P M P‖_G ≤ 1, so no power of it can grow, not only its eigenvalues."""
     b = Basis.clamped_uniform(50.0, 10, 3)
-    M, V = b.shift_map(dt)
+    M, V = b.shift_map(dt, degree)
     G = b.gram
     P = np.eye(b.n) - V @ np.linalg.solve(V.T @ G @ V, V.T @ G)
     L = np.linalg.cholesky(G)
@@ -39,10 +46,10 @@ def test_powers_of_the_projected_map_stay_bounded_off_the_polynomials(dt: float)
 def test_the_extrapolated_map_is_refused_where_it_expands(dt: float) -> None:
     h = HorizonConfig(dt=dt, warm_start="extrapolated")
     # Measured: 1.0014 at 0.1, 1.039 at 0.25, 1.038 at 0.5, 1.019 at 0.75.
-    assert carried_map(h).radius > 1.001
+    assert warm_start(h).s.radius > 1.001
     with pytest.raises(ValueError, match=r"spectral radius 1\.0\d+ > 1"):
-        checked_map(h)
-    assert checked_map(replace(h, check_warm_start=False)).radius > 1.001
+        checked(h)
+    assert checked(replace(h, check_warm_start=False)).e.radius > 1.001
 
 
 def test_a_scenario_with_an_expanding_warm_start_is_refused_at_load() -> None:
@@ -55,9 +62,9 @@ def test_a_scenario_with_an_expanding_warm_start_is_refused_at_load() -> None:
 
 
 @pytest.mark.parametrize("dt", (0.1, 0.5, 1.0))
-def test_the_collocation_shift_passes_the_same_check(dt: float) -> None:
-    cm = checked_map(HorizonConfig(dt=dt, parametrisation="collocation"))
-    assert cm.radius <= 1 + 1e-9
+def test_the_collocation_shifts_pass_the_same_check(dt: float) -> None:
+    ws = checked(HorizonConfig(dt=dt, parametrisation="collocation"))
+    assert ws.s.radius <= 1 + 1e-9 and ws.e.radius <= 1 + 1e-9
 
 
 def test_the_radius_reads_the_polynomial_block_off_its_diagonal() -> None:
@@ -70,3 +77,15 @@ def test_the_radius_reads_the_polynomial_block_off_its_diagonal() -> None:
     W = Q[:, V.shape[1] :]
     bumped = M + 0.05 * W @ W.T  # the complement's eigenvalues raised by 0.05
     assert CarriedMap(bumped, V).radius > 1.0
+
+
+def test_a_disagreement_circulating_along_a_cycle_does_not_grow() -> None:
+    """e = +c on each edge of a 3-cycle in one direction and −c in the other cancels in
+    every agent's Σ_j z_i[j]: only the map of e ever acts on it. Measured with 20 % loss
+    over 1000 steps: maps exact on ramps or quadratics grew it to 1.4 and 41."""
+    b = Basis.clamped_uniform(50.0, 10, 3)
+    c = b.polynomials(2) @ np.array([0.3, 0.02, 0.001])  # a slow bend, as loss leaves
+    for degree, bounded in ((E_DEGREE, True), (1, False), (2, False)):
+        M, _ = b.shift_map(0.5, degree)
+        grown = np.abs(np.linalg.matrix_power(M, 1000) @ c).max()
+        assert (grown <= np.abs(c).max()) == bounded, (degree, grown)
