@@ -89,7 +89,7 @@ def test_a_long_run_stays_formed(results: dict, case: tuple) -> None:
 def test_the_extrapolated_warm_start_comes_apart_and_the_verdict_names_it(results: dict) -> None:
     r = results[EXTRAPOLATED]
     v = r["verdict"]
-    assert v["status"] == "diverged", v  # measured: path error 7.2 m at 1016 s, agents 0-2
+    assert v["status"] == "diverged", v  # measured: at 981 s, s-spread 1.05 m, agents 1, 2
     assert 60.0 <= v["time"] <= STEPS * 0.5
     assert v["agents"] and "after 60 s" in v["rule"]
     # The same case with the projected warm start stayed formed (the matrix above).
