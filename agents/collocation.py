@@ -80,7 +80,7 @@ class CollocationProblem:
         self.layout = L = CollocationLayout(n, 2, m)
         ws = checked(h)  # refuses maps that would blow up, as for the splines
         self.shift_y, self.shift = self.flat.shift_y, shift_samples(n)
-        self.shift_e = sp.csr_matrix(ws.e.M)
+        self.shift_fit, self.shift_e = self.shift, sp.csr_matrix(ws.e.M)
         self.s_at_dt = np.eye(n)[1]
         self._Gy, self._Gs = self.flat.command_maps
         self.command_degree = self.flat.command_degree

@@ -89,7 +89,7 @@ class AgentCore:
         h = cfg.horizon
         self.fit = LocalFit(h.s_T, h.m, h.fit_nodes, h.fit_weight_length)
         self.shift, self.shift_y = self.problem.shift, self.problem.shift_y
-        self.shift_e = self.problem.shift_e
+        self.shift_fit, self.shift_e = self.problem.shift_fit, self.problem.shift_e
         self.s_at_dt = self.problem.s_at_dt
         self.Q_half = sqrt_psd(np.asarray(cfg.cost.Q_p, float))
         L = self.problem.layout
@@ -125,18 +125,16 @@ class AgentCore:
         the current horizon instead of lagging behind it."""
         Y, S, z = mem.Y, mem.S, mem.z
         for _ in range(steps):
-            Y, S_next = self.shift_y @ Y, self.shift @ S
-            z, S = self.moved_z(z, S, S_next), S_next
+            Y, z, S = self.shift_y @ Y, self.moved_z(z, S), self.shift @ S
         return replace(mem, Y=Y, S=S, z=z)
 
-    def moved_z(
-        self, z: dict[int, np.ndarray], S: np.ndarray, S_next: np.ndarray
-    ) -> dict[int, np.ndarray]:
+    def moved_z(self, z: dict[int, np.ndarray], S: np.ndarray) -> dict[int, np.ndarray]:
         """Every z_i[j] onto the next horizon, as ρ s_i and the rest e_i[j] = z_i[j] − ρ s_i:
-        ρ s_i by s's own move S → S_next, e by a map that keeps only constants, so that a
+        ρ s_i by the one-step fit of s, e by a map that keeps only constants, so that a
         disagreement circulating along a cycle of the graph cannot grow (agents.warmstart)."""
         rho = self.cfg.admm.rho
-        return {j: rho * S_next + self.shift_e @ (v - rho * S) for j, v in z.items()}
+        S_next = rho * (self.shift_fit @ S)
+        return {j: S_next + self.shift_e @ (v - rho * S) for j, v in z.items()}
 
     def with_neighbours(self, mem: Memory, active: set[int]) -> Memory:
         """The memory for the graph minus the neighbours not in `active` (declared dead):
@@ -152,7 +150,7 @@ class AgentCore:
         if advance:
             s0 = float(self.s_at_dt @ mem.S)
             Y, S = self.shift_y @ mem.Y, self.shift @ mem.S
-            z = self.moved_z(mem.z, mem.S, S)
+            z = self.moved_z(mem.z, mem.S)
         else:
             s0, Y, S, z = float(mem.S[0]), mem.Y, mem.S, mem.z
         frame = self.flat.frame(x)

@@ -188,7 +188,7 @@ class LocalProblem:
         self.s_nodes = basis.greville
         ws = checked(h)
         self.shift = self.shift_y = ws.s.M
-        self.shift_e = ws.e.M
+        self.shift_fit, self.shift_e = ws.fit, ws.e.M
         self.s_at_dt = basis.matrix(np.array([h.dt]))[0]
         self.command_degree = h.degree
 

@@ -196,12 +196,12 @@ class Basis:
         return sparsified(M), V
 
     def extrapolated_shift_map(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """The first warm start, kept for comparison runs (`horizon.warm_start =
-        "extrapolated"`): least-squares coefficients of c(τ + dt), the affine part of c
-        continued past T and the rest held at its final value. Exact on affine functions
-        (returned as V), but of spectral radius above 1 for ΔT below about 0.9 (1.038 at
-        0.5): iterated on z for a whole run, it blew the fleet apart after some
-        hundred seconds."""
+        """Least-squares coefficients of c(τ + dt), the affine part of c continued past T
+        and the rest held at its final value: the most accurate one-step guess, exact on
+        affine functions (returned as V). Its spectral radius exceeds 1 for ΔT below
+        about 0.9 (1.038 at 0.5): iterated on z for a whole run, as the first warm start
+        did (still `horizon.warm_start = "extrapolated"`), it blew the fleet apart after
+        some hundred seconds; agents.warmstart applies it only to a re-solved s."""
         T = self.domain[1]
         cubic = self.fit_map(lambda tau: self.matrix(tau + dt))
         held = self.fit_map(lambda tau: self.matrix(np.minimum(tau + dt, T)))

@@ -6,8 +6,11 @@ ADMM variables z are not: each step moves them onto the new horizon and relaxes 
 (29), so whatever moves them is applied once a step for the whole run. They are moved
 in two parts, z_i[j] = ρ s_i + e_i[j]:
 
-- ρ s_i with `s`, the map of s itself, which keeps quadratics exactly (the shape of s
-  over a horizon in which the fleet speeds up or slows down);
+- ρ s_i with `fit`, the most accurate one-step guess of s on the new horizon (the
+  least-squares fit of the shifted spline). It is applied once to a re-solved s, never
+  to its own output, so its spectral radius (above 1 for ΔT < 0.9) does not compound;
+  it is what keeps the closed loop as accurate as before (marine at ΔT = 1: cost
+  2154.28 against 2154.36, barycenter speed within 0.52 % of U_d);
 - the rest e_i[j], ADMM's memory of disagreement, with `e`, which keeps only constants
   exactly. Along a cycle of the graph, e can hold a mode that cancels in every
   agent's Σ_j z_i[j], so no local problem ever sees or damps it; it is moved by this
@@ -15,7 +18,10 @@ in two parts, z_i[j] = ρ s_i + e_i[j]:
   there and grows such a mode like k or k² (measured with 20 % loss: 1.4 and 41 after
   1000 steps); exact on constants only, it stays put (5e-3).
 
-A scenario whose maps have a spectral radius above 1 is refused.
+`s` (exact on ramps) moves y and s where a memory moves on by steps that were never
+solved (a late agent's skipped steps, a neighbour's s brought onto the current
+horizon) and serves as the solver's initial guess. A scenario whose iterated maps, `s`
+and `e`, have a spectral radius above 1 is refused.
 """
 
 from __future__ import annotations
@@ -34,7 +40,7 @@ from agents.splines import Basis
 RADIUS_TOLERANCE = 1e-9
 WARM_STARTS = ("projected", "extrapolated")
 # The polynomials each map keeps exactly: s, and z − ρ s (see the module's docstring).
-S_DEGREE, E_DEGREE = 2, 0
+S_DEGREE, E_DEGREE = 1, 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,10 +70,11 @@ class CarriedMap:
 
 @dataclass(frozen=True, eq=False)
 class WarmStart:
-    """`s` moves y and s (and the ρ s part of z); `e` moves z − ρ s."""
+    """`s` moves y and s, `fit` the ρ s part of z, `e` the rest z − ρ s."""
 
     s: CarriedMap
     e: CarriedMap
+    fit: np.ndarray
 
 
 def warm_start(h: HorizonConfig) -> WarmStart:
@@ -78,15 +85,16 @@ def warm_start(h: HorizonConfig) -> WarmStart:
         # Drop the first sample; extrapolate the last linearly (s), or hold it (e).
         held = sp.eye(n, k=1, format="lil")
         held[n - 1, n - 1] = 1.0
-        return WarmStart(
-            CarriedMap(shift_samples(n).toarray(), V), CarriedMap(held.toarray(), V[:, :1])
-        )
+        s = shift_samples(n).toarray()
+        return WarmStart(CarriedMap(s, V), CarriedMap(held.toarray(), V[:, :1]), s)
     basis = Basis.clamped_uniform(h.T, h.breakpoints - 1, h.degree)
-    if h.warm_start == "extrapolated":
-        old = CarriedMap(*basis.extrapolated_shift_map(h.dt))
-        return WarmStart(old, old)
+    old = CarriedMap(*basis.extrapolated_shift_map(h.dt))
+    if h.warm_start == "extrapolated":  # z moved whole by the old map, as it was
+        return WarmStart(old, old, old.M)
     return WarmStart(
-        CarriedMap(*basis.shift_map(h.dt, S_DEGREE)), CarriedMap(*basis.shift_map(h.dt, E_DEGREE))
+        CarriedMap(*basis.shift_map(h.dt, S_DEGREE)),
+        CarriedMap(*basis.shift_map(h.dt, E_DEGREE)),
+        old.M,
     )
 
 
