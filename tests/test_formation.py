@@ -3,6 +3,7 @@ import pytest
 
 from agents.config import FormationConfig, GraphConfig
 from agents.formation import connected, edges, neighbours, offsets, triangle_offsets
+from tests.reference import TRIANGLE_20
 
 
 def test_six_vehicle_triangle() -> None:
@@ -15,6 +16,27 @@ def test_six_vehicle_triangle() -> None:
     for k in (1, 3, 5):  # edge midpoints
         assert np.allclose(offs[k], (offs[k - 1] + offs[(k + 1) % 6]) / 2)
     assert offs[0, 0] == offs[:, 0].max()  # the apex leads
+
+
+def test_triangle_offsets_are_the_written_numbers() -> None:
+    """Side, apex ahead on the path's tangent and back edge square to it: numbers written
+    in tests/reference.py, so that a rotated or mirrored triangle shows (the sides and
+    the centroid above do not depend on the orientation)."""
+    assert np.allclose(triangle_offsets(20.0), TRIANGLE_20, rtol=0, atol=1e-12)
+    assert np.allclose(triangle_offsets(10.0), TRIANGLE_20 / 2, rtol=0, atol=1e-12)
+    nine = triangle_offsets(30.0, 9)
+    assert np.allclose(nine[0], [30 / np.sqrt(3), 0.0], rtol=0, atol=1e-12)
+    assert np.allclose(nine[[3, 6], 0], -15 / np.sqrt(3), rtol=0, atol=1e-12)
+    assert np.allclose(nine[[3, 6], 1], [15.0, -15.0], rtol=0, atol=1e-12)
+
+
+def test_line_offsets_are_abreast_on_the_normal() -> None:
+    assert np.allclose(
+        offsets(FormationConfig(shape="line", side=5.0, vehicles=3)),
+        [[0.0, -5.0], [0.0, 0.0], [0.0, 5.0]],
+        rtol=0,
+        atol=1e-12,
+    )
 
 
 def test_ring_and_knn_graphs() -> None:

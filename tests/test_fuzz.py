@@ -206,3 +206,123 @@ def test_command_lines_parse_or_exit_with_usage(argv: list[str]) -> None:
         PARSER.parse_args(argv)
     except SystemExit as e:
         assert e.code == 2
+
+
+# -- one bad field in an otherwise valid packet, on its own key --------------------------
+
+finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False, width=64)
+ids = st.integers(0, 20)
+
+
+def _farr(shape: tuple[int, ...]):
+    return st.lists(finite, min_size=math.prod(shape), max_size=math.prod(shape)).map(
+        lambda v: np.array(v).reshape(shape)
+    )
+
+
+def _keyed_messages():
+    """A valid message with the key it travels on: the ids in the key are the message's."""
+    step = st.integers(0, 2**40)
+    state = st.builds(StateMsg, step, finite, ids, _farr((N_X,)))
+    admm = st.builds(AdmmMsg, step, st.integers(0, 50), ids, ids, _farr((N,)))
+    cmd = st.builds(
+        CmdMsg, step, finite, ids, st.integers(0, N - 1), st.floats(0.1, 1e3), _farr((N_Q, N)),
+        _farr((N,)), _farr((3,)), st.booleans()
+    )  # fmt: skip
+    counts = st.integers(0, 10**6)
+    metrics = st.builds(
+        MetricsMsg, step, ids, finite, finite, finite, counts, counts, counts, finite
+    )
+    status = st.builds(StatusMsg, step, ids, st.booleans())
+    return st.one_of(
+        state.map(lambda m: (keys.state(FLEET, m.vehicle), m)),
+        admm.map(lambda m: (keys.admm(FLEET, m.sender, m.receiver), m)),
+        cmd.flatmap(
+            lambda m: st.sampled_from(
+                [keys.cmd(FLEET, m.sender), keys.spline(FLEET, m.sender)]
+            ).map(lambda k: (k, m))
+        ),
+        metrics.map(lambda m: (keys.metrics(FLEET, m.sender), m)),
+        status.map(lambda m: (keys.status(FLEET, m.vehicle), m)),
+    )
+
+
+def _inject(obj: dict, name: str, data) -> str:
+    """Make field `name` of the unpacked packet invalid; returns the reason the decoder
+    must give. What is invalid follows from the value's wire type alone."""
+    value = obj[name]
+    if type(value) is bytes:
+        shape = obj[name + "s"]
+        size = math.prod(shape)
+        dtype = np.dtype("<f8") if len(value) == 8 * size else np.dtype("<f4")
+        how = data.draw(st.sampled_from(["nan", "inf", "-inf", "shape", "bytes", "type"]))
+        if how in ("nan", "inf", "-inf"):
+            a = np.frombuffer(value, dtype=dtype).copy()
+            a[data.draw(st.integers(0, size - 1))] = float(how)
+            obj[name] = a.tobytes()
+            return "nonfinite"
+        if how == "shape":
+            obj[name + "s"] = [*shape[:-1], shape[-1] + data.draw(st.sampled_from([-1, 1]))]
+        elif how == "bytes":
+            obj[name] = value[: -data.draw(st.integers(1, len(value) - 1))]
+        else:
+            obj[name] = data.draw(st.sampled_from([0, 1.5, "x", None]))
+            return "type"
+        return "shape"
+    if type(value) is float:
+        bad = data.draw(st.sampled_from([math.nan, math.inf, -math.inf, "1.0", None]))
+        obj[name] = bad
+        return "nonfinite" if isinstance(bad, float) else "type"
+    if type(value) is bool:
+        obj[name] = data.draw(st.sampled_from([0, 1, 1.0, "true"]))
+        return "type"
+    bad = data.draw(st.sampled_from([-1, -(2**40), 1.5, True, "3"]))
+    obj[name] = bad
+    return "value" if type(bad) is int else "type"
+
+
+class CountingDecoder(Decoder):
+    """A decoder that notes whether a packet got past the header to the field checks."""
+
+    reached = False
+
+    def _field(self, obj, f):
+        self.reached = True
+        return super()._field(obj, f)
+
+
+def test_one_bad_field_at_a_time_is_rejected_by_the_field_checks() -> None:
+    decoder = CountingDecoder(N_Q, N, N_X)
+    reasons: dict[str, int] = {}
+    reached = [0, 0]  # [reached the field checks, examples]
+
+    @settings(suppress_health_check=[HealthCheck.too_slow])
+    @given(_keyed_messages(), st.sampled_from(sorted(WIRE_DTYPES)), st.data())
+    def inject_one(keyed, wire: str, data) -> None:
+        key, msg = keyed
+        obj = msgpack.unpackb(encode(msg, WIRE_DTYPES[wire]), raw=False)
+        # Every field but the header and the shapes that go with an array.
+        names = sorted(n for n in obj if n not in ("v", "T") and not n.endswith("s"))
+        names += [n for n in ("bs",) if n in obj]  # metrics' bytes_sent ends in "s" too
+        arrays = [n for n in names if type(obj[n]) is bytes]
+        # Half the time an array, or the many integer fields would crowd them out.
+        pool = arrays if arrays and data.draw(st.booleans()) else names
+        name = data.draw(st.sampled_from(sorted(set(pool))))
+        expected = _inject(obj, name, data)
+        current = data.draw(st.integers(0, msg.step))
+        decoder.reached = False
+        try:
+            decoder.decode(key, msgpack.packb(obj, use_bin_type=True), current)
+        except Rejected as e:
+            got = e.reason
+        else:
+            got = "accepted"
+        reached[0] += decoder.reached
+        reached[1] += 1
+        reasons[got] = reasons.get(got, 0) + 1
+        assert got == expected, (key, name, obj[name], got, expected)
+
+    inject_one()
+    share = reached[0] / reached[1]
+    print(f"\n{share:.0%} of {reached[1]} examples reached the field checks; reasons {reasons}")
+    assert share >= 0.5

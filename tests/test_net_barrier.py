@@ -147,3 +147,29 @@ def test_concurrent_offers_from_many_threads():
     assert "lost" not in counts
     # Each second copy is dropped either as a duplicate or, once its round is over, as stale.
     assert counts.get("duplicate", 0) + counts.get("stale", 0) == len(neighbours) * rounds
+
+
+def _until(condition, timeout: float = 5.0) -> bool:
+    """Poll `condition` until it holds or `timeout` seconds have passed."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.001)
+    return True
+
+
+def test_forget_releases_a_wait_in_progress():
+    """A neighbour declared dead while a round waits for it ends that wait at once, not
+    at the timeout (30 s here): lockstep rounds would otherwise stall for it."""
+    barrier = NeighbourBarrier([1, 2], timeout=30.0)
+    got: list[dict] = []
+    waiter = threading.Thread(target=lambda: got.append(barrier.wait(0, 0)))
+    barrier.offer(1, 0, 0, "from 1")
+    waiter.start()
+    assert _until(lambda: barrier._waiting == (0, 0)), "the wait did not start"
+    barrier.forget(2)
+    waiter.join(timeout=5.0)
+    assert not waiter.is_alive(), "forget did not wake the wait"
+    assert got == [{1: "from 1"}]
+    assert barrier.drops.snapshot() == {}  # a forgotten neighbour's packet is not lost

@@ -71,3 +71,25 @@ def test_without_a_compiler_the_functions_stay_on_the_virtual_machine(
         plans = _plans(load("marine", [*SMALL, "solver.compile=true"]), steps=1)
     assert "no C compiler: oracle stays on CasADi's virtual machine" in caplog.text
     assert not list(tmp_path.glob("*.so")) and np.isfinite(plans[0].S).all()
+
+
+def _arctan_problem(max_iter: int = 20):
+    """min atan(x − p)², with |x| ≤ 100 as the one constraint: Gauss–Newton's full step
+    −atan(e)(1 + e²) overshoots the minimum x = p for |e| > 1.39, and further every time."""
+    import casadi as ca
+
+    from agents.sqp import GaussNewtonSQP, NlpSpec
+
+    x, p = ca.SX.sym("x", 1), ca.SX.sym("p", 1)
+    spec = NlpSpec(x, p, ca.atan(x - p), 1e-6 * x**2, x, np.array([-100.0]), np.array([100.0]))
+    return GaussNewtonSQP(spec, max_iter=max_iter, tol=1e-10)
+
+
+def test_the_line_search_keeps_gauss_newton_from_overshooting() -> None:
+    solver = _arctan_problem()
+    inf = np.array([np.inf])
+    for start in (3.0, -6.0, 40.0):
+        res = solver.solve(np.array([start]), np.array([1.0]), -inf, inf)
+        assert res.success and res.status == "converged", res.status
+        # φ = 1e-6 x² moves the minimum to 1 − 1e-6.
+        assert abs(res.x[0] - (1.0 - 1e-6)) < 1e-8, (start, res.x)
