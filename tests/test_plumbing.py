@@ -1,0 +1,401 @@
+"""Every scenario value that the controller or the plant reads changes the run, and the
+way it should: a value that the loader accepts and nothing reads would otherwise pass
+every other test. Short in-process runs (20 s of marine, the tables' other values as
+shipped); `test_every_value_is_plumbed_or_exempt` keeps the list complete."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cache
+from unittest import mock
+
+import numpy as np
+import pytest
+
+from sim import plant as plant_module
+from sim.plant import PlantCore
+from sim.runner import RunLog, simulate
+from sim.scenario import Scenario, load
+from tests.reference import TRIANGLE_20, SineByQuadrature
+
+DURATION = 20.0
+
+
+@dataclass(frozen=True)
+class Run:
+    scn: Scenario
+    log: RunLog
+    a: dict[str, np.ndarray]
+
+    def late(self, lo: float = 15.0) -> np.ndarray:
+        return self.a["t"] >= lo
+
+
+# Tracing the plant's compiled step takes longer than a short run: runs whose plant has
+# the same arguments share one (a pure function of them).
+_stepper = cache(plant_module.FleetStepper)
+
+
+@cache
+def run(name: str = "marine", *overrides: str, duration: float = DURATION) -> Run:
+    scn = load(name, [f"run.duration={duration}", *overrides])
+    with mock.patch.object(plant_module, "FleetStepper", _stepper):
+        log = simulate(scn)
+    return Run(scn, log, log.arrays())
+
+
+def base() -> Run:
+    return run()
+
+
+def moved(a: Run, b: Run) -> float:
+    """The largest difference between two runs' controlled points."""
+    if a.a["q"].shape != b.a["q"].shape:
+        return np.inf
+    return float(np.abs(a.a["q"] - b.a["q"]).max())
+
+
+def shape_in_path_frame(r: Run, path: SineByQuadrature | None = None) -> np.ndarray:
+    """The formation around the barycenter in the path frame at the mean s, late in the run."""
+    path = path or SineByQuadrature()
+    q, s = r.a["q"][r.late()], r.a["s"][r.late()]
+    R = path.rotation(s.mean(1))
+    return np.einsum("kba,kib->kia", R, q - q.mean(1, keepdims=True))
+
+
+def bary_off(r: Run, path: SineByQuadrature) -> float:
+    """How far the barycenter is from `path` at the mean s, late in the run."""
+    q, s = r.a["q"][r.late()], r.a["s"][r.late()]
+    return float(np.linalg.norm(q.mean(1) - path.position(s.mean(1)), axis=-1).max())
+
+
+def s_dot_late(r: Run) -> float:
+    return float(r.a["s_dot"][r.late()].mean())
+
+
+# Each case: the overrides, and what must hold of the run they give (base(): as shipped).
+Check = Callable[[Run], None]
+
+
+def _changes(min_diff: float = 1e-6) -> Check:
+    def check(r: Run) -> None:
+        assert moved(r, base()) > min_diff
+
+    return check
+
+
+def _duration(r: Run) -> None:
+    assert r.a["t"][-1] < 12.0 <= base().a["t"][-1] and len(r.log.plans) == 12
+
+
+def _s_init(r: Run) -> None:
+    # s(0) = 30: every vehicle starts 30 m along the path, 15 m behind its slot, and
+    # with s_init = 30 its s is 30 from the first sample on.
+    assert np.allclose(r.a["s"][0], 30.0, atol=0.5) and np.allclose(base().a["s"][0], 0.0, atol=0.5)
+
+
+def _horizon_T(r: Run) -> None:
+    # s moves at about U_d = 1 m/s over the whole horizon: its last coefficient is T on.
+    last = r.log.plans[0][0].S[-1] - r.log.plans[0][0].S[0]
+    assert abs(last - 40.0) < 4.0 and abs(base().log.plans[0][0].S[-1] - 50.0) < 4.0
+
+
+def _dt(r: Run) -> None:
+    assert len(r.log.plans) == 40 and np.allclose(np.diff(r.a["t"]), 0.5 / 20)
+
+
+def _coefficients(n: int) -> Check:
+    def check(r: Run) -> None:
+        assert r.log.plans[-1][0].S.shape == (n,) and r.log.plans[-1][0].Y.shape == (n, 2)
+
+    return check
+
+
+def _collocation(r: Run) -> None:
+    # Marine: the quadratic spline with a knot at every sample, N + 2 = 52 coefficients.
+    assert r.log.plans[-1][0].S.shape == (52,)
+
+
+def _q_s(r: Run) -> None:
+    # A heavier speed term holds s closer to U_d during the transient.
+    first = r.a["t"] < 10.0
+    gap = lambda x: np.abs(x.a["s_dot"][first] - 1.0).mean()  # noqa: E731
+    assert gap(r) < 0.8 * gap(base())
+
+
+def _u_d(r: Run) -> None:
+    # Measured after 15 s: 0.517 and 1.026 m/s, still closing up on the slots.
+    assert abs(s_dot_late(r) - 0.5) < 0.05 and abs(s_dot_late(base()) - 1.0) < 0.05
+
+
+def _q_p(r: Run) -> None:
+    # Ten times the weight on the path error closes the initial 15 m faster.
+    early = (r.a["t"] >= 5.0) & (r.a["t"] < 10.0)
+    err = lambda x: np.linalg.norm(shape_err(x, early), axis=-1).mean()  # noqa: E731
+    assert err(r) < 0.9 * err(base())
+
+
+def shape_err(r: Run, window: np.ndarray) -> np.ndarray:
+    path = SineByQuadrature()
+    s = r.a["s"][window]
+    q_d = path.position(s) + np.einsum("kiab,ib->kia", path.rotation(s), TRIANGLE_20)
+    return r.a["q"][window] - q_d
+
+
+def _spread(r: Run) -> float:
+    s = r.a["s"]
+    return float((s.max(1) - s.min(1))[r.late(5.0)].max())
+
+
+def _rho(r: Run) -> None:
+    assert abs(_spread(r) - _spread(base())) > 0.1 * _spread(base())
+
+
+def _k_init(r: Run) -> None:
+    # Fewer rounds at t = 0: the first plans agree less on s.
+    first = lambda x: np.ptp([p.S for p in x.log.plans[0]], axis=0).max()  # noqa: E731
+    assert first(r) > 2 * first(base())
+
+
+def _max_iter(r: Run) -> None:
+    assert r.a["iterations"].max() == 1 < base().a["iterations"].max()
+
+
+def _tol(r: Run) -> None:
+    assert r.a["iterations"].sum() < base().a["iterations"].sum()
+
+
+def _ipopt(r: Run) -> None:
+    # The reference solver finds the same plans (tests/test_solver.py), not bit for bit.
+    assert 0.0 < moved(r, base()) < 1e-3
+
+
+def _amplitude(r: Run) -> None:
+    assert bary_off(r, SineByQuadrature(5.0)) < 0.05 < bary_off(r, SineByQuadrature(15.0))
+
+
+def _side(r: Run) -> None:
+    assert np.abs(shape_in_path_frame(r) - TRIANGLE_20 / 2).max() < 0.05
+
+
+def _line(r: Run) -> None:
+    # Measured 0.15 m off after 15 s: a 100 m wide line is still closing up.
+    line = np.column_stack([np.zeros(6), (np.arange(6) - 2.5) * 20.0])
+    assert np.abs(shape_in_path_frame(r) - line).max() < 0.5
+
+
+# Centred, so that the barycenter is on the path.
+EXPLICIT = [[4.0, 0.0], [1.0, 3.0], [1.0, -3.0], [-2.0, 0.0], [-2.0, 4.0], [-2.0, -4.0]]
+
+
+def _explicit(r: Run) -> None:
+    assert np.abs(shape_in_path_frame(r) - np.array(EXPLICIT)).max() < 0.05
+
+
+def _vehicles(r: Run) -> None:
+    assert r.a["q"].shape[1] == 3 and r.a["s"].shape[1] == 3
+
+
+def _same_as_ring(r: Run) -> None:
+    assert moved(r, base()) == 0.0
+
+
+def _hand_length(r: Run) -> None:
+    # At t = 0 every hull heads along x at rest: the hand is L ahead of the body origin.
+    assert np.allclose(r.a["q"][0, :, 0] - base().a["q"][0, :, 0], -0.5, atol=1e-9)
+
+
+def _positions(r: Run) -> None:
+    d = r.a["q"][0] - base().a["q"][0]
+    assert np.allclose(d[0], [1.0, 2.0], atol=1e-9) and np.allclose(d[1:], 0.0, atol=1e-9)
+
+
+def _headings(r: Run) -> None:
+    # Vehicle 0 turned by 0.5 rad: its hand L = 1 m ahead along the new heading.
+    q0 = r.a["q"][0, 0]
+    assert np.allclose(q0, [-5.0 + np.cos(0.5), np.sin(0.5)], atol=1e-9)
+
+
+def _speeds(r: Run) -> None:
+    # A surge speed of 1 m/s at t = 0 shows as the hand's velocity from the first step.
+    v = np.gradient(r.a["q"][:20, 0, 0], r.a["t"][:20])
+    assert np.allclose(r.a["q"][0], base().a["q"][0]) and v[:3].mean() > 0.5
+
+
+def _behind(r: Run) -> None:
+    # Poses by rule for 3 vehicles: 5 m instead of 15 m behind the slots at s(0) = 0,
+    # back along the path's tangent there, (1, A k) normalised (30).
+    apex = r.a["q"][0, 0] - run("marine", "formation.vehicles=3").a["q"][0, 0]
+    tangent = np.array([1.0, 15.0 * 2 * np.pi / 200.0])
+    assert np.allclose(apex, 10.0 * tangent / np.linalg.norm(tangent), atol=1e-6)
+
+
+def _substeps(n: int) -> Check:
+    def check(r: Run) -> None:
+        assert np.allclose(np.diff(r.a["t"]), 1.0 / n)
+
+    return check
+
+
+def _unicycle(key: str, bound: float) -> Check:
+    column, side = (0 if key.startswith("u1") else 1), key.split("_")[1]
+
+    def check(r: Run) -> None:
+        u = r.a["u"][..., column]
+        if side == "max":
+            assert u.max() <= bound + 1e-6 and base_unicycle().a["u"][..., column].max() > bound
+        else:
+            assert u.min() >= bound - 1e-6 and base_unicycle().a["u"][..., column].min() < bound
+
+    return check
+
+
+UNICYCLE = ("horizon.dt=0.5", "run.duration=20")
+
+
+def base_unicycle() -> Run:
+    return run("unicycle", *UNICYCLE)
+
+
+def _vehicle(r: Run) -> None:
+    # The robot's controlled point is its position; the LAUV's is its hand, L = 1 m ahead.
+    assert np.allclose(r.a["q"][0] - base().a["q"][0], [[-1.0, 0.0]] * 6, atol=1e-9)
+
+
+# Vehicle 0 moved by (1, 2) m.
+MOVED_0 = [[-4.0, 2.0], [-10.0, 8.0], [-15.0, 14.0], [-20.0, 0.0], [-15.0, -14.0], [-10.0, -8.0]]
+SPEED_0 = "initial.speeds=[0.5, 0.0, 0.0, 0.0, 0.0, 0.0]"
+
+
+def _feedback(r: Run) -> None:
+    """The autopilot's gains act on how far the vehicle is from its plan. Vehicle 0
+    starts at 0.5 m/s, its first plan from that state too, so the gains change the
+    track only through the plant's own integration of the plan: a small but real change."""
+    assert moved(r, run("marine", SPEED_0)) > 1e-9
+
+
+CASES: dict[str, tuple[tuple[str, ...], Check]] = {
+    "run.vehicle": (("run.vehicle=unicycle",), _vehicle),
+    "run.duration": (("run.duration=12",), _duration),
+    "run.s_init": (("run.s_init=30.0", "initial.positions=[]"), _s_init),
+    "horizon.T": (("horizon.T=40.0",), _horizon_T),
+    "horizon.dt": (("horizon.dt=0.5",), _dt),
+    "horizon.degree": (("horizon.degree=2",), _coefficients(12)),
+    "horizon.breakpoints": (("horizon.breakpoints=9",), _coefficients(11)),
+    "horizon.m": (("horizon.m=3",), _changes(1e-3)),
+    "horizon.s_T": (("horizon.s_T=50.0",), _changes(1e-4)),
+    "horizon.quadrature_nodes": (("horizon.quadrature_nodes=4",), _changes(1e-6)),
+    "horizon.fit_nodes": (("horizon.fit_nodes=12",), _changes(1e-6)),
+    "horizon.fit_weight_length": (("horizon.fit_weight_length=30.0",), _changes(1e-4)),
+    "horizon.parametrisation": (("horizon.parametrisation=collocation",), _collocation),
+    "cost.Q_p": (("cost.Q_p=[[10.0, 0.0], [0.0, 10.0]]",), _q_p),
+    "cost.Q_s": (("cost.Q_s=100.0",), _q_s),
+    "cost.U_d": (("cost.U_d=0.5",), _u_d),
+    "admm.rho": (("admm.rho=1.0",), _rho),
+    "admm.alpha": (("admm.alpha=0.3",), _changes(1e-6)),
+    "admm.K_init": (("admm.K_init=2",), _k_init),
+    "solver.plugin": (("solver.plugin=ipopt",), _ipopt),
+    "solver.max_iter": (("solver.max_iter=1",), _max_iter),
+    "solver.tol": (("solver.tol=1e-3",), _tol),
+    "path.kind": (("path.kind=line", "path.params={}"), _changes(1.0)),
+    "path.params": (("path.params={amplitude=5.0, wavelength=200.0}",), _amplitude),
+    "formation.shape": (("formation.shape=line",), _line),
+    "formation.side": (("formation.side=10.0",), _side),
+    "formation.vehicles": (("formation.vehicles=3",), _vehicles),
+    "formation.offsets": (
+        ("formation.shape=explicit", f"formation.offsets={EXPLICIT}"),
+        _explicit,
+    ),
+    "graph.kind": (("graph.kind=complete",), _changes(1e-6)),
+    "graph.edges": (
+        ("graph.kind=explicit", "graph.edges=[[0, 1], [1, 2], [2, 3], [3, 4], [4, 5], [0, 5]]"),
+        _same_as_ring,
+    ),
+    "graph.k": (("graph.kind=knn", "graph.k=3"), _changes(1e-6)),
+    "marine.L": (("marine.L=0.5",), _hand_length),
+    "marine.current": (("marine.current=[0.0, 0.0]",), _changes(1e-3)),
+    "plant.min_substeps": (("plant.min_substeps=40",), _substeps(40)),
+    "plant.max_substep": (("plant.max_substep=0.01",), _substeps(100)),
+    "plant.kp": (("plant.kp=3.0", SPEED_0), _feedback),
+    "plant.kd": (("plant.kd=3.0", SPEED_0), _feedback),
+    "initial.positions": ((f"initial.positions={MOVED_0}",), _positions),
+    "initial.headings": (("initial.headings=[0.5, 0.0, 0.0, 0.0, 0.0, 0.0]",), _headings),
+    "initial.speeds": (("initial.speeds=[1.0, 0.0, 0.0, 0.0, 0.0, 0.0]",), _speeds),
+    "initial.behind": (("formation.vehicles=3", "initial.behind=5.0"), _behind),
+}
+for _key, _bound in {"u1_min": 0.5, "u1_max": 1.2, "u2_min": -0.2, "u2_max": 0.2}.items():
+    CASES[f"unicycle.{_key}"] = ((f"unicycle.{_key}={_bound}",), _unicycle(_key, _bound))
+
+
+@pytest.mark.parametrize("key", sorted(CASES))
+def test_the_value_changes_the_run(key: str) -> None:
+    overrides, check = CASES[key]
+    name = "unicycle" if key.startswith("unicycle.") else "marine"
+    extra = UNICYCLE if name == "unicycle" else ()
+    r = run(name, *extra, *overrides)
+    assert not r.a["fallback"].any()
+    check(r)
+
+
+# The hull's coefficients enter the plant only. The feedback linearisation (34)-(35) makes
+# the hand fly ÿ = u whatever they are. Its inputs are accelerations (force / m11, moment
+# / m33, sim.marine), so the surge and yaw terms d11, m33 and d33 cancel exactly and the
+# motion does not depend on them at all; m11, m22 and d22 shape the unactuated sway, so
+# the hull moves otherwise while the hand stays on its plan to the integration error.
+# Measured over one step from a turning state, doubling each: the hull's state moved by
+# 0.05 to 2.2 for m11, m22, d22, by 4e-16 for the others; the hand by 3e-6 at most.
+SWAY = ("m11", "m22", "d22")
+LAUV = (*SWAY, "m33", "d11", "d33")
+
+
+@pytest.mark.parametrize("name", LAUV)
+def test_hull_coefficients_change_the_hull_not_the_hand(name: str) -> None:
+    scn = load("marine")
+    plans = base().log.plans[3]
+    X = np.array([[-5.0, 0.0, 0.1, 0.8, 0.1, 0.05]] * 6)
+    X_ref, s_ref = PlantCore(scn).advance(X, 3.0, plans)
+    value = getattr(scn.lauv, name) * 2.0
+    X_new, s_new = PlantCore(load("marine", [f"lauv.{name}={value}"])).advance(X, 3.0, plans)
+    if name in SWAY:
+        assert np.abs(X_new - X_ref).max() > 0.01
+        assert np.abs(s_new.q - s_ref.q).max() < 1e-5
+    else:
+        assert np.abs(X_new - X_ref).max() < 1e-12
+
+
+def test_hold_speed_is_the_speed_of_a_safe_plan() -> None:
+    from sim.hold import safe_plan
+
+    r = base()
+    X = np.array([[0.0, 0.0, 0.0, 0.5, 0.0, 0.0]] * 6)
+    for v in (0.2, 0.7):
+        plant = PlantCore(load("marine", [f"plant.hold_speed={v}"]))
+        plan = safe_plan(plant, X, 0, 3.0, r.log.plans[3][0])
+        velocity = plant.basis.matrix(np.array([1.0]), 1)[0] @ plan.Y
+        assert np.allclose(np.linalg.norm(velocity), v, atol=1e-9)
+
+
+# What neither the controller nor the plant reads, and where it is tested instead.
+EXEMPT = {
+    "run.name": "a label in summary.json",
+    "run.fleet": "the key prefix: tests/test_net_keys.py, tests/test_runtime.py",
+    "solver.compile": "the same plans to 1e-9: tests/test_solver.py",
+    "lauv.source": "a citation",
+    "network.*": "the processes' meeting and waiting: tests/test_runtime.py, test_faults.py",
+    "security.*": "tests/test_security.py",
+    "links.*": "emulated on the bus, not in the in-process run: tests/test_links.py",
+}
+COVERED_ELSEWHERE_HERE = {f"lauv.{n}" for n in LAUV} | {"plant.hold_speed"}
+
+
+def test_every_value_is_plumbed_or_exempt() -> None:
+    keys = {
+        f"{table.name}.{f.name}"
+        for table in dataclasses.fields(Scenario)
+        for f in dataclasses.fields(table.default_factory())
+    }
+    exempt = {k for k in keys if k in EXEMPT or f"{k.split('.')[0]}.*" in EXEMPT}
+    missing = keys - set(CASES) - COVERED_ELSEWHERE_HERE - exempt
+    assert not missing, f"scenario values without a plumbing test: {sorted(missing)}"
