@@ -257,8 +257,12 @@ def test_two_neighbours_that_lost_each_other_meet_again(caplog, tmp_path: Path) 
     text = caplog.text
     assert "agent 0: neighbour 1 is gone" in text and "agent 1: neighbour 0 is gone" in text
     assert "agent 0: neighbour 1 is back" in text and "agent 1: neighbour 0 is back" in text
-    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
-    print("s-spread after 60 s:", summary["fleet"]["max_consensus_spread_after_60s"])
+    # Once the link is back, every agent's ADMM counts the live neighbours only; one that
+    # still weighed its lost neighbour would pull its s apart (measured with that bug:
+    # a spread of 0.14 after 60 s).
+    ts = np.load(tmp_path / "run" / "timeseries.npz")
+    spread = ts["s"].max(1) - ts["s"].min(1)
+    assert spread[ts["t"] >= 60.0].max() <= 1.3e-3  # measured 4.2e-4
 
 
 def test_a_killed_plant_is_restarted_and_the_run_finishes(tmp_path: Path) -> None:

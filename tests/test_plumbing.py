@@ -272,8 +272,9 @@ SPEED_0 = "initial.speeds=[0.5, 0.0, 0.0, 0.0, 0.0, 0.0]"
 def _feedback(r: Run) -> None:
     """The autopilot's gains act on how far the vehicle is from its plan. Vehicle 0
     starts at 0.5 m/s, its first plan from that state too, so the gains change the
-    track only through the plant's own integration of the plan: a small but real change."""
-    assert moved(r, run("marine", SPEED_0)) > 1e-9
+    track only through the plant's own integration of the plan: a small but real change
+    (measured 0.97 µm for kp = 3, 0.63 µm for kd = 3)."""
+    assert moved(r, run("marine", SPEED_0)) > 2e-7
 
 
 CASES: dict[str, tuple[tuple[str, ...], Check]] = {
