@@ -164,7 +164,8 @@ def test_forget_releases_a_wait_in_progress():
     at the timeout (30 s here): lockstep rounds would otherwise stall for it."""
     barrier = NeighbourBarrier([1, 2], timeout=30.0)
     got: list[dict] = []
-    waiter = threading.Thread(target=lambda: got.append(barrier.wait(0, 0)))
+    # A daemon: if forget does not wake it, the failing test need not wait out its 30 s.
+    waiter = threading.Thread(target=lambda: got.append(barrier.wait(0, 0)), daemon=True)
     barrier.offer(1, 0, 0, "from 1")
     waiter.start()
     assert _until(lambda: barrier._waiting == (0, 0)), "the wait did not start"
