@@ -282,14 +282,22 @@ def test_a_late_logger_picks_up_and_a_killed_one_leaves_its_recording(tmp_path: 
             stderr=subprocess.STDOUT,
         )
 
-        def logged() -> int:
+        def logged() -> list[int]:
             try:
-                return len(read_rrd(rrd).get("/errors/norm", []))
+                return sorted(k for k, _ in read_rrd(rrd).get("/errors/norm", []))
             except (ValueError, RuntimeError):  # not there yet, or mid-write
-                return 0
+                return []
 
-        _wait(lambda: logged() >= 10, 30, "the logger to log 10 steps")
-        at_kill = newest[0]
+        # What the recording already holds when the kill comes, read from the file itself:
+        # how far the logger is behind the plant depends on the load, this does not.
+        on_disk: list[int] = []
+
+        def ten_on_disk() -> bool:
+            on_disk[:] = logged()
+            return len(on_disk) >= 10
+
+        _wait(ten_on_disk, 30, "the logger to log 10 steps")
+        at_kill = on_disk[-1]
         logger.kill()
         logger.wait()
         output, _ = launch.communicate(timeout=120)
@@ -308,8 +316,8 @@ def test_a_late_logger_picks_up_and_a_killed_one_leaves_its_recording(tmp_path: 
     got = sorted(k for k, _ in rows["/errors/norm"])
     assert got[0] > 10, "it came late, and began with the next step it saw whole"
     assert got == list(range(got[0], got[-1] + 1)), "and missed none after that"
-    # The recording is flushed every 0.1 s: one step at this speed, two for slack.
-    assert got[-1] >= at_kill - 3, (got[-1], at_kill)
+    # Nothing that was on disk before the kill is lost with it.
+    assert at_kill >= 10 and got[-1] >= at_kill, (got[-1], at_kill)
     # A step goes out entity by entity, so the kill may cut the last one between two.
     for entity in PER_VEHICLE | HANDS | PER_STEP:
         ks = sorted(k for k, _ in rows[entity])

@@ -18,7 +18,8 @@ import pytest
 
 from net import keys
 from net.bus import ZenohBus
-from net.codec import encode
+from net.codec import Decoder, encode, receive
+from net.drops import DropCounter
 from net.membership import Membership
 from net.messages import SCHEMA_VERSION, AdmmMsg, CmdMsg, StateMsg
 from sim.experiment import Ports
@@ -38,6 +39,35 @@ def free_port_base(count: int) -> int:
 
 def fleet_args(port: int, duration: float, *extra: str) -> list[str]:
     return ["marine", "--set", f"network.port={port}", "--duration", str(duration), *extra]
+
+
+def until(condition, timeout: float, poll: float = 0.01) -> bool:
+    """Whether `condition()` holds within `timeout` seconds, asked every `poll` seconds:
+    a wait on what a test needs, in place of a fixed sleep that a loaded machine outlasts."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(poll)
+    return True
+
+
+class StateSteps:
+    """The newest step of vehicle 0's state that `bus` has seen the plant publish."""
+
+    def __init__(self, bus: ZenohBus, fleet: str = "marine") -> None:
+        self.step = -1
+        decoder, drops = Decoder(2, 13, 6), DropCounter()
+
+        def on_state(key: str, payload: bytes) -> None:
+            msg = receive(decoder, drops, key, payload, 0)
+            if isinstance(msg, StateMsg):
+                self.step = max(self.step, msg.step)
+
+        bus.subscribe(keys.state(fleet, 0), on_state)
+
+    def reached(self, step: int, timeout: float) -> bool:
+        return until(lambda: self.step >= step, timeout)
 
 
 def _load_q(out: Path) -> np.ndarray:
@@ -144,9 +174,11 @@ def test_hostile_packets_are_dropped_counted_and_harmless(tmp_path: Path) -> Non
     scn = load("marine", [f"network.port={port}"])
     bus = ZenohBus.open(zenoh_config(scn, None))
     try:
+        steps = StateSteps(bus)
         members = Membership(bus, keys.prefix("marine"))
         assert members.wait_for({keys.member("plant", 0)}, 60)
-        time.sleep(0.5)  # well into the run: step 0 is in the past
+        # Well into the run, so that step 0 is in the past for every receiver.
+        assert steps.reached(3, 120), "the run did not get going"
         for _ in range(3):  # each reason is logged once however often it comes
             for key, payload, _ in _bad_packets(0):
                 bus.publish(key, payload)
@@ -188,7 +220,13 @@ def test_a_killed_process_stops_the_run_and_is_named(victim: str) -> None:
                 pids = {k.strip(): int(v) for k, v in re.findall(r"([\w ]+?)=(\d+)", m.group(1))}
             if "processes ready" in line:
                 break
-        time.sleep(1.0)
+        # A few steps under way, so that the victim dies in the middle of the run.
+        scn = load("marine", [f"network.port={port}"])
+        bus = ZenohBus.open(zenoh_config(scn, None))
+        try:
+            assert StateSteps(bus).reached(5, 60), "the run did not get going"
+        finally:
+            bus.close()
         os.kill(pids[victim], signal.SIGKILL)
         rest, _ = launch.communicate(timeout=60)
     finally:
@@ -197,7 +235,9 @@ def test_a_killed_process_stops_the_run_and_is_named(victim: str) -> None:
     output = "".join(lines) + rest
     assert launch.returncode != 0
     assert f"{victim} (pid {pids[victim]}) died: killed by SIGKILL" in output
-    time.sleep(0.5)
+    # The launcher stops the rest (SIGTERM, SIGKILL after a grace period) as it exits:
+    # wait for them to be gone, up to a bound, instead of sleeping a fixed time.
+    until(lambda: not any(_alive(pid) for pid in pids.values()), 10.0)
     for name, pid in pids.items():
         assert not _alive(pid), f"{name} (pid {pid}) outlived the launcher"
 

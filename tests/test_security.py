@@ -6,7 +6,6 @@ import json
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +17,7 @@ from net.session import ZenohConfig, open_session
 from sim.inprocess import run_shells
 from sim.netcfg import router_config
 from sim.scenario import load
-from tests.test_runtime import free_port_base
+from tests.test_runtime import free_port_base, until
 
 CLI = [sys.executable, "-m", "sim.cli"]
 
@@ -60,24 +59,50 @@ def test_the_router_drops_what_a_process_may_not_publish(secure) -> None:
     _, _, port, creds = secure
     plant = _client(port, "plant", creds["plant"])
     agent1 = _client(port, "agent-1", creds["agent-1"])
-    got: list[str] = []
+    got: list[tuple[str, bytes]] = []
     lock = threading.Lock()
 
     def on(sample: zenoh.Sample) -> None:
         with lock:
-            got.append(str(sample.key_expr))
+            got.append((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def came(payload: bytes) -> bool:
+        with lock:
+            return any(p == payload for _, p in got)
+
+    def probe(session: zenoh.Session, key: str) -> bool:
+        session.put(key, b"probe")
+        return came(b"probe")
 
     sub = plant.declare_subscriber("flotilla/marine/cmd/*", on)
     spy = agent1.declare_subscriber("flotilla/marine/state/0", on)  # agent 0's state
-    time.sleep(0.5)
+    mine = agent1.declare_subscriber("flotilla/marine/state/1", on)  # its own state
+    # Both routes are up once a permitted probe has come through each, instead of a
+    # fixed sleep: agent 1's own command to the plant, then the plant's state for agent 1.
+    assert until(lambda: probe(agent1, "flotilla/marine/cmd/1"), 10)
+    with lock:
+        got.clear()
+    assert until(lambda: probe(plant, "flotilla/marine/state/1"), 10)
     agent1.put("flotilla/marine/cmd/0", b"spoofed")  # another agent's key
     agent1.put("flotilla/marine/state/1", b"spoofed")  # the plant's key
     agent1.put("flotilla/marine/cmd/1", b"own")
     plant.put("flotilla/marine/state/0", b"for agent 0 only")
-    time.sleep(0.5)
-    assert got == ["flotilla/marine/cmd/1"]
+    plant.put("flotilla/marine/state/1", b"last")
+    # Each sender's samples arrive in order: once "own" and "last" are in, whatever each
+    # put before them and is not in was dropped.
+    assert until(lambda: came(b"own") and came(b"last"), 10)
+    with lock:
+        passed = [(k, p) for k, p in got if p != b"probe"]
+    # Agent 1's own subscriber on state/1 hears its spoofed put inside its own session,
+    # without the router; nobody else got it, and nothing else came through.
+    assert sorted(passed) == [
+        ("flotilla/marine/cmd/1", b"own"),
+        ("flotilla/marine/state/1", b"last"),
+        ("flotilla/marine/state/1", b"spoofed"),
+    ]
     sub.undeclare()
     spy.undeclare()
+    mine.undeclare()
     plant.close()
     agent1.close()
 
@@ -192,7 +217,8 @@ def test_a_rejoining_agent_may_ask_for_a_plan_and_answer_only_for_its_own(secure
     agent1 = ZenohBus(_client(port, "agent-1", creds["agent-1"]))
     agent1.declare_queryable(keys.spline("marine", 1), lambda key: b"agent 1's plan")
     agent1.declare_queryable(keys.spline("marine", 2), lambda key: b"forged")  # not its own
-    time.sleep(0.5)
+    # The queryable is reachable once a get finds it: wait for that, not a fixed time.
+    assert until(lambda: bool(agent0.get(keys.spline("marine", 1), timeout=0.5)), 10)
     assert agent0.get(keys.spline("marine", 1), timeout=2.0) == [
         (keys.spline("marine", 1), b"agent 1's plan")
     ]

@@ -153,7 +153,7 @@ def _median_us(fn: Callable[[], object], calls: int = 200) -> float:
     return float(np.median(times) * 1e6)
 
 
-def test_report_timing(case: Case) -> None:
+def test_the_compiled_step_is_faster_than_the_numpy_loop(case: Case) -> None:
     name, stepper, draw, h = case
     X, ref = draw(np.random.default_rng(3))
     compiled = _median_us(lambda: stepper(X, ref))
@@ -162,3 +162,6 @@ def test_report_timing(case: Case) -> None:
         f"\n{name}: FleetStepper {compiled:.1f} µs/step, numpy loop {loop:.1f} µs/step "
         f"(median of 200, N={N}, n_sub={N_SUB})"
     )
+    # Measured: marine 66 against 8350 µs (127x), unicycle 15 against 514 µs (35x). A
+    # ratio of medians, so that a loaded machine slows both alike.
+    assert compiled * 10 <= loop
