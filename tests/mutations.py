@@ -183,6 +183,13 @@ MUTATIONS = [
         ("tests/test_integrator.py",),
     ),
     Mutation(
+        "plane-draws-desired-tracks",
+        "sim/figures.py",
+        "ax.plot(q[:, i, 0], q[:, i, 1], color=_vehicle_colour(i)",
+        "ax.plot(q_d[:, i, 0], q_d[:, i, 1], color=_vehicle_colour(i)",
+        ("tests/test_figures.py",),
+    ),
+    Mutation(
         "current-left-out-of-the-plant",
         "sim/marine.py",
         "c * u_r - s * v_r + V[0],",

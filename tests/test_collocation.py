@@ -20,14 +20,17 @@ from net.keys import admm
 from net.messages import AdmmMsg
 from sim.inprocess import run_shells
 from sim.scenario import ScenarioError, load
+from tests.reference import TRIANGLE_20, SineByQuadrature, figures
 from tests.test_runtime import free_port_base
 
 COLLOCATION = ["horizon.parametrisation=collocation"]
 
 
 def _path_error(out: Path) -> tuple[np.ndarray, np.ndarray]:
-    ts = np.load(out / "timeseries.npz")
-    return ts["t"], ts["path_error"]
+    """The path errors recomputed from the plant's q and s against the path and triangle
+    of tests/reference.py, not read from the run's own figures (sim.summary)."""
+    ts = dict(np.load(out / "timeseries.npz"))
+    return ts["t"], figures(ts, SineByQuadrature(), TRIANGLE_20)["path_error"]
 
 
 @pytest.mark.parametrize(
@@ -138,7 +141,7 @@ def in_process(tmp_path_factory) -> Path:
 
 def test_collocation_fleet_reaches_the_formation(in_process: Path) -> None:
     t, err = _path_error(in_process)
-    assert err[t >= 100].max() <= 0.05
+    assert err[t >= 100].max() <= 0.0075  # measured 2.4 mm (docs/design.md)
 
 
 def test_launch_reproduces_the_in_process_collocation_run(in_process: Path, tmp_path) -> None:
@@ -153,7 +156,7 @@ def test_launch_reproduces_the_in_process_collocation_run(in_process: Path, tmp_
     )
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     t, err = _path_error(out)
-    assert err[t >= 100].max() <= 0.05
+    assert err[t >= 100].max() <= 0.0075  # measured 2.4 mm
     q_net = np.load(out / "timeseries.npz")["q"]
     q_ref = np.load(in_process / "timeseries.npz")["q"]
     assert np.abs(q_net - q_ref).max() <= 1e-9
@@ -165,7 +168,7 @@ def test_collocation_converges_at_a_tenth_of_a_second(tmp_path) -> None:
     report = run_shells(scn, 200, tmp_path)
     t, err = _path_error(tmp_path)
     assert err[0].max() > 5.0
-    assert err[t >= 10].max() <= 0.05
+    assert err[t >= 10].max() <= 0.01  # measured 2.4 mm in [10 s, 20 s), 2.6 mm after 100 s
     assert report.summary["fleet"]["fallbacks"] == 0
 
 
@@ -175,5 +178,5 @@ def test_collocation_unicycle_converges_within_its_input_bounds(tmp_path) -> Non
     scn = load("unicycle", [*COLLOCATION, "horizon.dt=0.5"])
     report = run_shells(scn, 200, tmp_path)
     t, err = _path_error(tmp_path)
-    assert err[t >= 60].max() <= 0.05
+    assert err[t >= 60].max() <= 0.002  # measured 0.62 mm
     assert max(a["max_input_violation"] for a in report.summary["agents"]) <= 1e-6

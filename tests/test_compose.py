@@ -100,6 +100,8 @@ def test_the_services_run_by_hand_complete_the_demo(tmp_path: Path) -> None:
                 except subprocess.TimeoutExpired:
                     p.kill()
     summary = json.loads((tmp_path / "marine" / "summary.json").read_text())
-    assert summary["fleet"]["max_path_error_after_60s"] <= 0.05
+    # 5.2 mm after 60 s in the lockstep marine run; in real time the missed deadlines
+    # fall in the first steps (docs/design.md, "Experiments").
+    assert summary["fleet"]["max_path_error_after_60s"] <= 0.016
     assert (tmp_path / "marine.rrd").stat().st_size > 10_000  # the logger's recording
     assert "?url=" in (tmp_path / "logger.log").read_text()  # it served the web viewer

@@ -162,11 +162,13 @@ def test_a_killed_agent_holds_its_vehicle_and_rejoins(tmp_path: Path) -> None:
     assert "agent 3: rejoined at step" in text, text
     at_150, at_200 = _errors(fleet.out, 150.0), _errors(fleet.out, 199.9)
     print(f"path errors at 150 s: {np.round(at_150, 4)}; at 200 s: {np.round(at_200, 4)}")
-    assert np.delete(at_150, 3).max() <= 0.05
-    assert at_200.max() <= 0.05
+    assert np.delete(at_150, 3).max() <= 0.011  # measured 3.6 mm in two runs
+    assert at_200.max() <= 0.0065  # measured 2.1 mm in two runs
     summary = json.loads((fleet.out / "summary.json").read_text())
     assert summary["fleet"]["steps"] == 200
-    print(f"max path error after 60 s: {summary['fleet']['max_path_error_after_60s']:.4f}")
+    worst = summary["fleet"]["max_path_error_after_60s"]
+    print(f"max path error after 60 s: {worst:.4f}")
+    assert worst <= 0.03  # the rejoin's transient included: measured 8 to 10 mm in four runs
 
 
 def test_a_killed_agent_does_not_stall_a_lockstep_run(tmp_path: Path) -> None:
@@ -186,7 +188,9 @@ def test_a_killed_agent_does_not_stall_a_lockstep_run(tmp_path: Path) -> None:
     assert "agent 3 is gone" in text, text
     print(f"the last 60 steps after the kill: {rest:.1f} s")
     assert rest < 20.0
-    assert np.delete(_errors(fleet.out, 99.9), 3).max() <= 0.05
+    others = np.delete(_errors(fleet.out, 99.9), 3).max()
+    print(f"max path error of the others at 100 s: {others:.4f}")
+    assert others <= 0.0075  # measured 2.5 mm
 
 
 def test_neighbours_say_when_the_graph_falls_apart(tmp_path: Path) -> None:
@@ -218,9 +222,10 @@ def test_a_hung_agent_is_dropped_while_silent_and_taken_back(tmp_path: Path) -> 
     text = fleet.succeeded(status)
     assert "neighbour 2 is gone" in text and "neighbour 2 is back" in text, text
     assert "agent 2 is gone" in text and "agent 2 is back" in text, text
-    worst = np.load(fleet.out / "timeseries.npz")["path_error"][-1].max()
-    print(f"max path error at 120 s: {worst:.4f}")
-    assert worst <= 0.05
+    ts = np.load(fleet.out / "timeseries.npz")
+    worst = ts["path_error"][ts["t"] >= 110.0].max()
+    print(f"max path error from 110 s: {worst:.4f}")
+    assert worst <= 0.0135  # measured 4.5 mm at 120 s in two runs
 
 
 def test_a_lossy_spell_on_one_link_passes(tmp_path: Path) -> None:
@@ -242,7 +247,7 @@ def test_a_lossy_spell_on_one_link_passes(tmp_path: Path) -> None:
     assert not np.array_equal(ts["q"][during], clean["q"][during])
     worst = ts["path_error"][ts["t"] >= 130.0].max()
     print(f"max path error after 130 s: {worst:.4f}")
-    assert worst <= 0.05
+    assert worst <= 0.015  # measured 5.2 mm in two runs
 
 
 def test_two_neighbours_that_lost_each_other_meet_again(caplog, tmp_path: Path) -> None:
@@ -281,7 +286,7 @@ def test_a_killed_plant_is_restarted_and_the_run_finishes(tmp_path: Path) -> Non
     assert np.all(np.diff(ts["t"]) > 0)
     worst = ts["path_error"][ts["t"] >= 100.0].max()
     print(f"max path error after 100 s: {worst:.4f}")
-    assert worst <= 0.05
+    assert worst <= 0.0135  # measured 4.5 mm in two runs
 
 
 # -- the pieces, in process -------------------------------------------------------------

@@ -63,3 +63,53 @@ def test_plot_errors_writes_a_picture(log: bool, tmp_path: pathlib.Path) -> None
     out = tmp_path / "errors.png"
     plot_errors(t, err, out, title="path errors", t_max=50.0, log=log)
     assert_image(out)
+
+
+@pytest.fixture()
+def drawn(monkeypatch) -> list:
+    """The figures as they are saved, to look at what they show, not only at pixels."""
+    from sim import figures
+
+    saved: list = []
+    real = figures._save
+
+    def keep(fig, out) -> None:
+        saved.append(fig)
+        real(fig, out)
+
+    monkeypatch.setattr(figures, "_save", keep)
+    return saved
+
+
+def test_the_plane_shows_every_trajectory_and_the_formations(drawn, tmp_path) -> None:
+    path = SinePath()
+    _, q, q_d = formation_run(path)
+    plot_plane(path, q, q_d, tmp_path / "plane.png", snapshots=3)
+    lines = drawn[0].axes[0].get_lines()
+    vehicles = [ln for ln in lines if ln.get_label().startswith("vehicle")]
+    assert len(vehicles) == 6
+    for i, ln in enumerate(vehicles):
+        assert np.array_equal(np.column_stack(ln.get_data()), q[:, i])
+    # Three snapshots (first, middle, last sample), each the actual formation and the
+    # desired one, closed polygons through the vehicles in order.
+    polygons = [np.column_stack(ln.get_data()) for ln in lines[7:]]
+    assert len(polygons) == 6
+    for n, k in enumerate([0, 60, 119]):
+        desired, actual = polygons[2 * n], polygons[2 * n + 1]
+        assert np.allclose(desired, np.vstack([q_d[k], q_d[k, :1]]))
+        assert np.allclose(actual, np.vstack([q[k], q[k, :1]]))
+
+
+@pytest.mark.parametrize("log", [False, True])
+def test_the_errors_are_the_given_ones_up_to_t_max(drawn, log: bool, tmp_path) -> None:
+    t, q, q_d = formation_run(SinePath())
+    err = np.linalg.norm(q - q_d, axis=-1)
+    plot_errors(t, err, tmp_path / "errors.png", t_max=50.0, log=log)
+    ax = drawn[0].axes[0]
+    lines = ax.get_lines()
+    keep = t <= 50.0
+    assert len(lines) == 6
+    for i, ln in enumerate(lines):
+        x, y = ln.get_data()
+        assert np.array_equal(x, t[keep]) and np.array_equal(y, err[keep, i])
+    assert ax.get_yscale() == ("log" if log else "linear")

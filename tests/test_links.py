@@ -10,6 +10,7 @@ import numpy as np
 
 from sim.inprocess import run_shells
 from sim.scenario import load
+from tests.reference import TRIANGLE_20, SineByQuadrature, figures
 from tests.test_runtime import free_port_base
 
 
@@ -20,14 +21,17 @@ def _q(out: Path) -> np.ndarray:
 def test_marine_converges_with_30_percent_loss_on_every_link(tmp_path: Path) -> None:
     scn = load("marine", ["links.loss=0.3", "links.seed=7"])
     report = run_shells(scn, 200, tmp_path / "a")
-    ts = np.load(tmp_path / "a" / "timeseries.npz")
-    assert ts["path_error"][ts["t"] >= 100.0].max() <= 0.05
+    ts = dict(np.load(tmp_path / "a" / "timeseries.npz"))
+    f = figures(ts, SineByQuadrature(), TRIANGLE_20)
+    late = ts["t"] >= 100.0
+    assert f["path_error"][late].max() <= 0.015  # measured 5.2 mm
+    assert f["spread"][ts["t"] >= 60.0].max() <= 1.7e-3  # measured 5.6e-4
     run_shells(scn, 200, tmp_path / "b")
     assert np.array_equal(_q(tmp_path / "a"), _q(tmp_path / "b"))  # seeded: reproducible
     other = load("marine", ["links.loss=0.3", "links.seed=8"])
     run_shells(other, 200, tmp_path / "c")
     assert not np.array_equal(_q(tmp_path / "a"), _q(tmp_path / "c"))
-    assert report.summary["fleet"]["max_consensus_spread_after_60s"] <= 1e-2
+    assert report.summary["fleet"]["max_consensus_spread_after_60s"] <= 1.7e-3
 
 
 def test_one_lossy_link_over_zenoh_matches_the_in_process_run(tmp_path: Path) -> None:
