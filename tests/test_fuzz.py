@@ -326,3 +326,40 @@ def test_one_bad_field_at_a_time_is_rejected_by_the_field_checks() -> None:
     share = reached[0] / reached[1]
     print(f"\n{share:.0%} of {reached[1]} examples reached the field checks; reasons {reasons}")
     assert share >= 0.5
+
+
+def test_mutated_packets_on_their_own_keys_reach_the_field_checks() -> None:
+    """The property above with the key and the current step drawn to fit the message,
+    so that most packets get past the header to the checks of their fields."""
+    decoder = CountingDecoder(N_Q, N, N_X)
+    reached = [0, 0]
+
+    @settings(suppress_health_check=[HealthCheck.too_slow])
+    @given(_keyed_messages(), st.sampled_from(sorted(WIRE_DTYPES)), st.data())
+    def mutate(keyed, wire: str, data) -> None:
+        key, msg = keyed
+        obj = msgpack.unpackb(encode(msg, WIRE_DTYPES[wire]), raw=False)
+        for _ in range(data.draw(st.integers(0, 2))):
+            field = data.draw(st.sampled_from(sorted(obj)))
+            if data.draw(st.integers(0, 3)):  # mostly replaced, now and then removed
+                obj[field] = data.draw(wire_values)
+            else:
+                del obj[field]
+        current = data.draw(st.integers(0, msg.step))
+        decoder.reached = False
+        try:
+            got = decoder.decode(key, msgpack.packb(obj, use_bin_type=True), current)
+        except Rejected as e:
+            assert e.reason
+        else:
+            assert got.step >= current
+            for name in ("x", "w", "y", "s", "frame"):
+                a = getattr(got, name, None)
+                assert a is None or (a.dtype == np.float64 and np.isfinite(a).all())
+        reached[0] += decoder.reached
+        reached[1] += 1
+
+    mutate()
+    share = reached[0] / reached[1]
+    print(f"\n{share:.0%} of {reached[1]} mutated packets reached the field checks")
+    assert share >= 0.5
