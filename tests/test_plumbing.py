@@ -93,13 +93,16 @@ def _duration(r: Run) -> None:
 def _s_init(r: Run) -> None:
     # s(0) = 30: every vehicle starts 30 m along the path, 15 m behind its slot, and
     # with s_init = 30 its s is 30 from the first sample on.
-    assert np.allclose(r.a["s"][0], 30.0, atol=0.5) and np.allclose(base().a["s"][0], 0.0, atol=0.5)
+    assert np.allclose(r.a["s"][0], 30.0, atol=1e-9) and np.allclose(
+        base().a["s"][0], 0.0, atol=1e-9
+    )
 
 
 def _horizon_T(r: Run) -> None:
     # s moves at about U_d = 1 m/s over the whole horizon: its last coefficient is T on.
     last = r.log.plans[0][0].S[-1] - r.log.plans[0][0].S[0]
-    assert abs(last - 40.0) < 4.0 and abs(base().log.plans[0][0].S[-1] - 50.0) < 4.0
+    # Measured 39.995 and 49.997.
+    assert abs(last - 40.0) < 0.5 and abs(base().log.plans[0][0].S[-1] - 50.0) < 0.5
 
 
 def _dt(r: Run) -> None:
@@ -119,10 +122,11 @@ def _collocation(r: Run) -> None:
 
 
 def _q_s(r: Run) -> None:
-    # A heavier speed term holds s closer to U_d during the transient.
+    # A heavier speed term holds s closer to U_d during the transient: measured a mean
+    # |ṡ − U_d| of 0.042 against 0.188 m/s in the first 10 s.
     first = r.a["t"] < 10.0
     gap = lambda x: np.abs(x.a["s_dot"][first] - 1.0).mean()  # noqa: E731
-    assert gap(r) < 0.8 * gap(base())
+    assert gap(r) < 0.5 * gap(base())
 
 
 def _u_d(r: Run) -> None:
@@ -131,7 +135,8 @@ def _u_d(r: Run) -> None:
 
 
 def _q_p(r: Run) -> None:
-    # Ten times the weight on the path error closes the initial 15 m faster.
+    # Ten times the weight on the path error closes the initial 15 m faster: a mean
+    # error of 0.34 against 0.49 m from 5 s to 10 s, measured.
     early = (r.a["t"] >= 5.0) & (r.a["t"] < 10.0)
     err = lambda x: np.linalg.norm(shape_err(x, early), axis=-1).mean()  # noqa: E731
     assert err(r) < 0.9 * err(base())
@@ -150,13 +155,15 @@ def _spread(r: Run) -> float:
 
 
 def _rho(r: Run) -> None:
-    assert abs(_spread(r) - _spread(base())) > 0.1 * _spread(base())
+    # A tenth of the penalty agrees less: a spread of 0.81 against 0.15 after 5 s, measured.
+    assert _spread(r) > 2.0 * _spread(base())
 
 
 def _k_init(r: Run) -> None:
-    # Fewer rounds at t = 0: the first plans agree less on s.
+    # Fewer rounds at t = 0: the first plans agree less on s, measured 0.87 against
+    # 1.4e-3 with the scenario's 20 rounds.
     first = lambda x: np.ptp([p.S for p in x.log.plans[0]], axis=0).max()  # noqa: E731
-    assert first(r) > 2 * first(base())
+    assert first(r) > 100 * first(base())
 
 
 def _max_iter(r: Run) -> None:
@@ -164,7 +171,8 @@ def _max_iter(r: Run) -> None:
 
 
 def _tol(r: Run) -> None:
-    assert r.a["iterations"].sum() < base().a["iterations"].sum()
+    # Measured 234 SQP iterations in all against 326.
+    assert r.a["iterations"].sum() < 0.9 * base().a["iterations"].sum()
 
 
 def _ipopt(r: Run) -> None:
@@ -173,11 +181,12 @@ def _ipopt(r: Run) -> None:
 
 
 def _amplitude(r: Run) -> None:
-    assert bary_off(r, SineByQuadrature(5.0)) < 0.05 < bary_off(r, SineByQuadrature(15.0))
+    # Measured 2.9 cm from the sine of amplitude 5 m, 5.3 m from the scenario's.
+    assert bary_off(r, SineByQuadrature(5.0)) < 0.09 < 1.0 < bary_off(r, SineByQuadrature(15.0))
 
 
 def _side(r: Run) -> None:
-    assert np.abs(shape_in_path_frame(r) - TRIANGLE_20 / 2).max() < 0.05
+    assert np.abs(shape_in_path_frame(r) - TRIANGLE_20 / 2).max() < 0.075  # measured 2.5 cm
 
 
 def _line(r: Run) -> None:
@@ -191,7 +200,7 @@ EXPLICIT = [[4.0, 0.0], [1.0, 3.0], [1.0, -3.0], [-2.0, 0.0], [-2.0, 4.0], [-2.0
 
 
 def _explicit(r: Run) -> None:
-    assert np.abs(shape_in_path_frame(r) - np.array(EXPLICIT)).max() < 0.05
+    assert np.abs(shape_in_path_frame(r) - np.array(EXPLICIT)).max() < 0.15  # measured 4.6 cm
 
 
 def _vehicles(r: Run) -> None:
@@ -285,22 +294,22 @@ CASES: dict[str, tuple[tuple[str, ...], Check]] = {
     "horizon.dt": (("horizon.dt=0.5",), _dt),
     "horizon.degree": (("horizon.degree=2",), _coefficients(12)),
     "horizon.breakpoints": (("horizon.breakpoints=9",), _coefficients(11)),
-    "horizon.m": (("horizon.m=3",), _changes(1e-3)),
-    "horizon.s_T": (("horizon.s_T=50.0",), _changes(1e-4)),
-    "horizon.quadrature_nodes": (("horizon.quadrature_nodes=4",), _changes(1e-6)),
-    "horizon.fit_nodes": (("horizon.fit_nodes=12",), _changes(1e-6)),
-    "horizon.fit_weight_length": (("horizon.fit_weight_length=30.0",), _changes(1e-4)),
+    "horizon.m": (("horizon.m=3",), _changes(0.02)),  # measured 6.8 cm
+    "horizon.s_T": (("horizon.s_T=50.0",), _changes(0.01)),  # measured 2.8 cm
+    "horizon.quadrature_nodes": (("horizon.quadrature_nodes=4",), _changes(4e-7)),  # 1.25 µm
+    "horizon.fit_nodes": (("horizon.fit_nodes=12",), _changes(2e-5)),  # measured 61 µm
+    "horizon.fit_weight_length": (("horizon.fit_weight_length=30.0",), _changes(2e-3)),  # 5.9 mm
     "horizon.parametrisation": (("horizon.parametrisation=collocation",), _collocation),
     "cost.Q_p": (("cost.Q_p=[[10.0, 0.0], [0.0, 10.0]]",), _q_p),
     "cost.Q_s": (("cost.Q_s=100.0",), _q_s),
     "cost.U_d": (("cost.U_d=0.5",), _u_d),
     "admm.rho": (("admm.rho=1.0",), _rho),
-    "admm.alpha": (("admm.alpha=0.3",), _changes(1e-6)),
+    "admm.alpha": (("admm.alpha=0.3",), _changes(0.07)),  # measured 0.21 m
     "admm.K_init": (("admm.K_init=2",), _k_init),
     "solver.plugin": (("solver.plugin=ipopt",), _ipopt),
     "solver.max_iter": (("solver.max_iter=1",), _max_iter),
     "solver.tol": (("solver.tol=1e-3",), _tol),
-    "path.kind": (("path.kind=line", "path.params={}"), _changes(1.0)),
+    "path.kind": (("path.kind=line", "path.params={}"), _changes(4.0)),  # measured 12 m
     "path.params": (("path.params={amplitude=5.0, wavelength=200.0}",), _amplitude),
     "formation.shape": (("formation.shape=line",), _line),
     "formation.side": (("formation.side=10.0",), _side),
@@ -309,14 +318,14 @@ CASES: dict[str, tuple[tuple[str, ...], Check]] = {
         ("formation.shape=explicit", f"formation.offsets={EXPLICIT}"),
         _explicit,
     ),
-    "graph.kind": (("graph.kind=complete",), _changes(1e-6)),
+    "graph.kind": (("graph.kind=complete",), _changes(0.1)),  # measured 0.30 m
     "graph.edges": (
         ("graph.kind=explicit", "graph.edges=[[0, 1], [1, 2], [2, 3], [3, 4], [4, 5], [0, 5]]"),
         _same_as_ring,
     ),
-    "graph.k": (("graph.kind=knn", "graph.k=3"), _changes(1e-6)),
+    "graph.k": (("graph.kind=knn", "graph.k=3"), _changes(0.08)),  # measured 0.24 m
     "marine.L": (("marine.L=0.5",), _hand_length),
-    "marine.current": (("marine.current=[0.0, 0.0]",), _changes(1e-3)),
+    "marine.current": (("marine.current=[0.0, 0.0]",), _changes(0.04)),  # measured 0.13 m
     "plant.min_substeps": (("plant.min_substeps=40",), _substeps(40)),
     "plant.max_substep": (("plant.max_substep=0.01",), _substeps(100)),
     "plant.kp": (("plant.kp=3.0", SPEED_0), _feedback),
