@@ -4,7 +4,8 @@ repository, and run the fast tests that should catch each one.
     python -m tests.mutations            # every mutation, a table of caught and survived
     python -m tests.mutations -k alpha   # those whose name contains "alpha"
 
-A mutation is caught when its tests fail (pytest exit status 1). The copy is made once,
+A mutation is caught when one of its tests fails an assertion; a test that raises
+something else instead counts as "crashed", not caught. The copy is made once,
 from the files git tracks or would track, each mutation is undone before the next, and
 the tests run with the copy first on the import path, so nothing leaks into the
 working tree. Before any mutation the selected tests must pass on the unchanged copy.
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -214,16 +216,27 @@ def copy_repository(dest: Path) -> None:
             shutil.copy2(src, dest / rel)
 
 
-def run_tests(copy: Path, tests: tuple[str, ...], timeout: float) -> tuple[int, float]:
-    """pytest's exit status on `tests` in the copy, and the seconds it took."""
+def run_tests(copy: Path, tests: tuple[str, ...], timeout: float) -> tuple[int, float, str]:
+    """pytest's exit status on `tests` in the copy, the seconds it took, and its output."""
     env = dict(os.environ, PYTHONPATH=str(copy), PYTHONDONTWRITEBYTECODE="1")
     cmd = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests]
     start = time.monotonic()
     try:
-        rc = subprocess.run(cmd, cwd=copy, env=env, capture_output=True, timeout=timeout).returncode
+        res = subprocess.run(
+            cmd, cwd=copy, env=env, capture_output=True, text=True, timeout=timeout
+        )
+        rc, output = res.returncode, res.stdout + res.stderr
     except subprocess.TimeoutExpired:
-        rc = -1
-    return rc, time.monotonic() - start
+        rc, output = -1, "timed out"
+    return rc, time.monotonic() - start, output
+
+
+def failed_an_assertion(output: str) -> bool:
+    """Whether every failure pytest reports ends in an assertion: its traceback's last
+    line, `path.py:LINE: AssertionError`, rather than an exception the mutation made
+    some code raise."""
+    ends = re.findall(r"^[\w/.\-]+\.py:\d+: (\w+)$", output, flags=re.MULTILINE)
+    return bool(ends) and all(e == "AssertionError" for e in ends)
 
 
 def imports_from(copy: Path) -> bool:
@@ -245,6 +258,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timeout", type=float, default=300.0, help="seconds per test run")
     args = parser.parse_args(argv)
     chosen = [m for m in MUTATIONS if args.k in m.name]
+    if not chosen:
+        print(f"no mutation's name contains {args.k!r}")
+        return 2
     with tempfile.TemporaryDirectory(prefix="flotilla-mutations-") as tmp:
         copy = Path(tmp)
         copy_repository(copy)
@@ -252,9 +268,10 @@ def main(argv: list[str] | None = None) -> int:
             print("the copy's packages are not the ones imported; refusing to run")
             return 2
         every = tuple(dict.fromkeys(t for m in chosen for t in m.tests))
-        rc, seconds = run_tests(copy, every, args.timeout * 2)
+        rc, seconds, output = run_tests(copy, every, args.timeout * 2)
         print(f"unmutated: the {len(every)} selections pass: {rc == 0} ({seconds:.0f} s)")
         if rc != 0:
+            print(output[-5000:])
             return 2
         rows = []
         for m in chosen:
@@ -265,10 +282,12 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             path.write_text(original.replace(m.old, m.new))
             try:
-                rc, seconds = run_tests(copy, m.tests, args.timeout)
+                rc, seconds, output = run_tests(copy, m.tests, args.timeout)
             finally:
                 path.write_text(original)
             verdict = {1: "caught", 0: "SURVIVED", -1: "timeout"}.get(rc, f"error (rc {rc})")
+            if rc == 1 and not failed_an_assertion(output):
+                verdict = "crashed"  # a test raised something else: not caught by a check
             rows.append((m, verdict, seconds))
             print(f"  {m.name}: {verdict} ({seconds:.1f} s)", flush=True)
     print()
