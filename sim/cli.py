@@ -643,6 +643,12 @@ def cmd_bench_rounds(args: argparse.Namespace) -> int:
     cpu = np.asarray(rep["plant_cpu_ms"][1:], float) + agent_cpu.sum(axis=1)
     # A state, a command and metrics per vehicle, and an ADMM packet per directed link.
     messages = 3 * scn.vehicles + 2 * len(scn.edges)
+    local = np.array(rep["compute_ms"][1:-1], float)
+    # What moving a message costs, both ends and zenoh's threads included: the CPU of a
+    # step outside the agents' local steps, per message of the step.
+    per_message_us = (cpu - local.sum(axis=1)) / messages * 1e3
+    # An agent process's CPU a step beyond its local step: its share of the messages.
+    agent_overhead = agent_cpu - local
     # The same run in one process over the in-memory bus, start-up excluded alike.
     inproc_s = float(np.sum(run_shells(scn, args.steps).step_ms)) / 1e3
     zenoh_s = float(np.sum(rep["step_ms"])) / 1e3
@@ -661,8 +667,10 @@ def cmd_bench_rounds(args: argparse.Namespace) -> int:
         "cpu_bound_ms_median": float(np.median(cpu)) / min(scn.vehicles + 1, os.cpu_count() or 1),
         "plant_cpu_ms_median": float(np.median(rep["plant_cpu_ms"][1:])),
         "agent_cpu_ms_median": float(np.median(agent_cpu)),
-        "local_step_ms_median": float(np.median(np.asarray(rep["compute_ms"][1:-1], float))),
+        "local_step_ms_median": float(np.median(local)),
         "messages_per_step": messages,
+        "cpu_per_message_us_median": float(np.median(per_message_us)),
+        "agent_overhead_ms_median": float(np.median(agent_overhead)),
         "run_s": zenoh_s,
         "inprocess_run_s": inproc_s,
         "run_ratio": zenoh_s / inproc_s,
@@ -686,6 +694,11 @@ def cmd_bench_rounds(args: argparse.Namespace) -> int:
             f" of which its local step {result['local_step_ms_median']:.2f}), "
             f"{messages} messages; on {os.cpu_count()} cores at least "
             f"{result['cpu_bound_ms_median']:.2f} ms a step"
+        )
+        print(
+            f"  CPU per message {result['cpu_per_message_us_median']:.0f} us (both ends, "
+            f"zenoh's threads included); each agent's CPU beyond its local step "
+            f"{result['agent_overhead_ms_median']:.3f} ms"
         )
         print(
             f"  whole run {zenoh_s:.2f} s over Zenoh, {inproc_s:.2f} s in one process "
