@@ -40,7 +40,9 @@ from net.messages import AdmmMsg, CmdMsg, MetricsMsg, StateMsg
 log = logging.getLogger("flotilla.agent")
 
 
-def plan_to_msg(plan: Plan, sender: int, degree: int, horizon: float) -> CmdMsg:
+def plan_to_msg(
+    plan: Plan, sender: int, degree: int, horizon: float, metrics: MetricsMsg | None = None
+) -> CmdMsg:
     return CmdMsg(
         step=plan.step,
         t0=plan.t0,
@@ -51,6 +53,7 @@ def plan_to_msg(plan: Plan, sender: int, degree: int, horizon: float) -> CmdMsg:
         s=plan.S,
         frame=np.array([*plan.frame.origin, plan.frame.theta]),
         fallback=plan.fallback,
+        metrics=metrics,
     )
 
 
@@ -222,6 +225,7 @@ def run_agent(
     rounds0 = max(1, cfg.admm.K_init)
     h = cfg.horizon
     mem, last, status = None, -1, 0
+    metrics: MetricsMsg | None = None  # the last step's, until they ride on a command
     admm_keys = {j: keys.admm(fleet, agent, j) for j in nbrs}
     wire = WIRE_DTYPES[encoding]
     cmd_key = keys.cmd(fleet, agent)
@@ -276,9 +280,11 @@ def run_agent(
                 compute_ms += (time.perf_counter() - t0) * 1e3
             solve_ms += out.solve_ms
             if r == rounds - 1:
-                cmd = encode(plan_to_msg(out.plan, agent, core.problem.command_degree, h.T))
+                plan = plan_to_msg(out.plan, agent, core.problem.command_degree, h.T, metrics)
+                cmd = encode(plan)
                 # The logger subscribes to the commands as well: one put serves both.
                 bus.publish(cmd_key, cmd)
+                metrics = None
                 latest["plan"] = cmd
             for j, w in out.outbox.items():
                 packet = encode(AdmmMsg(k, r, agent, j, w), wire)
@@ -297,23 +303,20 @@ def run_agent(
                 barrier_ms += (t1 - t0) * 1e3
                 compute_ms += (time.perf_counter() - t1) * 1e3
         cpu, since = time.process_time(), cpu
-        bus.publish(
-            metrics_key,
-            encode(
-                MetricsMsg(
-                    k,
-                    agent,
-                    solve_ms,
-                    compute_ms,
-                    barrier_ms,
-                    sent,
-                    out.memory.fallbacks,
-                    drops.total(),
-                    (cpu - since) * 1e3,
-                )
-            ),
+        metrics = MetricsMsg(
+            k,
+            agent,
+            solve_ms,
+            compute_ms,
+            barrier_ms,
+            sent,
+            out.memory.fallbacks,
+            drops.total(),
+            (cpu - since) * 1e3,
         )
         last = k
+    if metrics is not None:  # no command follows the last step's
+        bus.publish(metrics_key, encode(metrics))
     for s in (*subs, plant_watch, spline, reaper):
         s.undeclare()
     members.close()

@@ -52,14 +52,15 @@ class _Schema:
     tag: str
     fields: tuple[_Field, ...]
     key_ids: tuple[str, ...]  # the attributes that must equal the ids in the key
+    header: bool = True  # a packet of its own ("v", "T"), or nested in another message
 
-    def wire_keys(self) -> set[str]:
-        names = {"v", "T"}
+    def wire_keys(self) -> frozenset[str]:
+        names = {"v", "T"} if self.header else set()
         for f in self.fields:
             names.add(f.wire)
             if f.kind is _ARRAY:
                 names.add(f.wire + "s")
-        return names
+        return frozenset(names)
 
 
 _STATE = _Schema(
@@ -85,22 +86,6 @@ _ADMM = _Schema(
     ),
     ("sender", "receiver"),
 )
-_CMD = _Schema(
-    CmdMsg,
-    "cmd",
-    (
-        _Field("step", "k", int),
-        _Field("t0", "t", float),
-        _Field("sender", "i", int),
-        _Field("degree", "d", int),
-        _Field("horizon", "h", float),
-        _Field("y", "y", _ARRAY),
-        _Field("s", "s", _ARRAY),
-        _Field("frame", "fr", _ARRAY),
-        _Field("fallback", "f", bool),
-    ),
-    ("sender",),
-)
 _METRICS = _Schema(
     MetricsMsg,
     "metrics",
@@ -114,6 +99,26 @@ _METRICS = _Schema(
         _Field("fallbacks", "fb", int),
         _Field("dropped", "dr", int),
         _Field("cpu_ms", "cp", float),
+    ),
+    ("sender",),
+)
+# An agent's metrics of its previous step ride on its next command (None on its first):
+# one put a step fewer, to the same receivers. Only the last step's go out on their own.
+_RIDING_METRICS = _Schema(MetricsMsg, "metrics", _METRICS.fields, ("sender",), header=False)
+_CMD = _Schema(
+    CmdMsg,
+    "cmd",
+    (
+        _Field("step", "k", int),
+        _Field("t0", "t", float),
+        _Field("sender", "i", int),
+        _Field("degree", "d", int),
+        _Field("horizon", "h", float),
+        _Field("y", "y", _ARRAY),
+        _Field("s", "s", _ARRAY),
+        _Field("frame", "fr", _ARRAY),
+        _Field("fallback", "f", bool),
+        _Field("metrics", "m", MetricsMsg),
     ),
     ("sender",),
 )
@@ -142,11 +147,16 @@ _TO_WIRE: dict[type, Callable[[object], object]] = {
 
 def encode(msg: Message, wire: np.dtype = _WIRE_DTYPE) -> bytes:
     """The packet of `msg`, its float arrays as `wire` (one of WIRE_DTYPES)."""
-    schema = _BY_CLASS[type(msg)]
-    out: dict[str, object] = {"v": SCHEMA_VERSION, "T": schema.tag}
+    return msgpack.packb(_wire_map(msg, _BY_CLASS[type(msg)], wire), use_bin_type=True)
+
+
+def _wire_map(msg: Message, schema: _Schema, wire: np.dtype) -> dict[str, object]:
+    out: dict[str, object] = {"v": SCHEMA_VERSION, "T": schema.tag} if schema.header else {}
     for f in schema.fields:
         value = getattr(msg, f.attr)
-        if f.kind is _ARRAY:
+        if f.kind is MetricsMsg:
+            out[f.wire] = None if value is None else _wire_map(value, _RIDING_METRICS, wire)
+        elif f.kind is _ARRAY:
             if wire is _WIRE_DTYPE:
                 a = np.ascontiguousarray(value, dtype=wire)
             else:
@@ -158,12 +168,19 @@ def encode(msg: Message, wire: np.dtype = _WIRE_DTYPE) -> bytes:
             out[f.wire + "s"] = list(a.shape)
         else:
             out[f.wire] = _TO_WIRE[f.kind](value)
-    return msgpack.packb(out, use_bin_type=True)
+    return out
 
 
 class Decoder:
     """Decodes packets for a receiver that expects n_q outputs, n spline coefficients and
-    n_x state entries; anything else is rejected."""
+    n_x state entries; anything else is rejected.
+
+    Everything that does not depend on the packet is worked out here, once: the bounds,
+    each kind's expected wire keys, and the keys already seen (a process hears the same
+    few keys every step)."""
+
+    # A hostile sender could use a new key per packet: the cache then starts afresh.
+    _MAX_KEYS = 4096
 
     def __init__(self, n_q: int, n: int, n_x: int) -> None:
         if min(n_q, n, n_x) < 1:
@@ -178,29 +195,39 @@ class Decoder:
             "max_bin_len": biggest_array,
             "max_str_len": 16,  # the longest type tag is 7 characters
             "max_array_len": 2,  # only shapes are arrays, at most 2-D
-            "max_map_len": 16,  # a command has 14 entries
+            "max_map_len": 16,  # a command has 15 entries
             "max_ext_len": 0,
         }
+        self._wire_keys = {
+            schema: schema.wire_keys() for schema in (*_BY_CLASS.values(), _RIDING_METRICS)
+        }
+        self._keys: dict[str, tuple[_Schema, tuple[int, ...]]] = {}
 
     def decode(self, key: str, payload: bytes, current_step: int) -> Message:
         """Validate a packet that arrived on `key`; packets for steps before
         `current_step` are stale. Raises Rejected on anything but a valid message."""
         if len(payload) > self.max_packet:
             raise Rejected("size", f"{len(payload)} bytes > {self.max_packet}")
+        schema, ids = self._keys.get(key) or self._key(key)
+        obj = self._unpack(payload)
+        self._check_header(obj, schema)
+        msg = self._message(obj, schema)
+        for attr, expected in zip(schema.key_ids, ids, strict=True):
+            if getattr(msg, attr) != expected:
+                raise Rejected("sender", f"{attr}={getattr(msg, attr)} on key {key!r}")
+        if msg.step < current_step:
+            raise Rejected("stale", f"step {msg.step} < current {current_step}")
+        return msg
+
+    def _key(self, key: str) -> tuple[_Schema, tuple[int, ...]]:
         parsed = keys.parse(key)
         schema = _BY_KIND.get(parsed.kind)
         if schema is None:
             raise Rejected("key", f"{parsed.kind} keys carry no messages")
-        obj = self._unpack(payload)
-        self._check_header(obj, schema)
-        values = {f.attr: self._field(obj, f) for f in schema.fields}
-        self._check_values(schema, values)
-        for attr, expected in zip(schema.key_ids, parsed.ids, strict=True):
-            if values[attr] != expected:
-                raise Rejected("sender", f"{attr}={values[attr]} on key {key!r}")
-        if values["step"] < current_step:
-            raise Rejected("stale", f"step {values['step']} < current {current_step}")
-        return schema.cls(**values)
+        if len(self._keys) >= self._MAX_KEYS:
+            self._keys.clear()
+        self._keys[key] = (schema, parsed.ids)
+        return schema, parsed.ids
 
     def _unpack(self, payload: bytes) -> dict:
         try:
@@ -211,8 +238,7 @@ class Decoder:
             raise Rejected("malformed", f"not a map but {type(obj).__name__}")
         return obj
 
-    @staticmethod
-    def _check_header(obj: dict, schema: _Schema) -> None:
+    def _check_header(self, obj: dict, schema: _Schema) -> None:
         # The version goes first: another version may legitimately have other fields.
         version = obj.get("v")
         if type(version) is not int or version != SCHEMA_VERSION:
@@ -220,11 +246,20 @@ class Decoder:
         tag = obj.get("T")
         if tag != schema.tag:
             raise Rejected("type", f"message type {tag!r} on a {schema.tag} key")
-        expected = schema.wire_keys()
+        self._check_keys(obj, schema)
+
+    def _check_keys(self, obj: dict, schema: _Schema) -> None:
+        expected = self._wire_keys[schema]
+        if obj.keys() == expected:
+            return
         if missing := expected - obj.keys():
             raise Rejected("field", f"missing {sorted(missing)}")
-        if unexpected := obj.keys() - expected:
-            raise Rejected("field", f"unexpected {sorted(unexpected)}")
+        raise Rejected("field", f"unexpected {sorted(obj.keys() - expected)}")
+
+    def _message(self, obj: dict, schema: _Schema) -> Message:
+        values = {f.attr: self._field(obj, f) for f in schema.fields}
+        self._check_values(schema, values)
+        return schema.cls(**values)
 
     def _field(self, obj: dict, f: _Field) -> object:
         if f.kind is _ARRAY:
@@ -236,9 +271,19 @@ class Decoder:
             if not math.isfinite(value):
                 raise Rejected("nonfinite", f"{f.attr}={value}")
             return value
+        if f.kind is MetricsMsg:
+            return self._riding_metrics(raw)
         if type(raw) is not f.kind:
             raise Rejected("type", f"{f.attr} must be {f.kind.__name__}, not {type(raw).__name__}")
         return raw
+
+    def _riding_metrics(self, raw: object) -> MetricsMsg | None:
+        if raw is None:
+            return None
+        if type(raw) is not dict:
+            raise Rejected("type", f"metrics must be a map or nil, not {type(raw).__name__}")
+        self._check_keys(raw, _RIDING_METRICS)
+        return self._message(raw, _RIDING_METRICS)
 
     def _array(self, obj: dict, f: _Field) -> np.ndarray:
         data, shape = obj[f.wire], obj[f.wire + "s"]
@@ -269,6 +314,13 @@ class Decoder:
                 raise Rejected(
                     "value", f"degree {values['degree']} needs more than {self.n} coefficients"
                 )
+            riding = values["metrics"]
+            # Its own sender's, and of a step before the command's (the one before it,
+            # unless the agent skipped steps).
+            if riding is not None and riding.sender != values["sender"]:
+                raise Rejected("sender", f"metrics of {riding.sender} on {values['sender']}'s cmd")
+            if riding is not None and riding.step >= values["step"]:
+                raise Rejected("value", f"metrics of step {riding.step} on cmd {values['step']}")
 
 
 def receive(

@@ -10,7 +10,7 @@ import numpy as np
 
 # Bump on any change of fields, their meaning or their encoding: receivers drop
 # packets of any other version instead of misreading them.
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 
 @dataclass(frozen=True, eq=False)
@@ -35,6 +35,22 @@ class AdmmMsg:
 
 
 @dataclass(frozen=True, eq=False)
+class MetricsMsg:
+    """One step's cost of being agent `sender`, for the plant and the logger. It rides on
+    the agent's next command; the last step's goes out alone, on `metrics/<i>`."""
+
+    step: int
+    sender: int
+    solve_ms: float  # the local solver (25)
+    compute_ms: float  # the whole local step: warm start, path fit, solve, relaxation (29)
+    barrier_ms: float
+    bytes_sent: int
+    fallbacks: int
+    dropped: int
+    cpu_ms: float  # the whole process's CPU time since its previous step, every thread's
+
+
+@dataclass(frozen=True, eq=False)
 class CmdMsg:
     """The planned output spline that the vehicle's autopilot executes from t0 on.
 
@@ -51,21 +67,9 @@ class CmdMsg:
     s: np.ndarray  # (n,) path-parameter spline coefficients
     frame: np.ndarray  # (3,) [x, y, θ]: the spline's frame (origin, rotation) in the world
     fallback: bool  # the solver failed and this is the previous plan, re-issued
-
-
-@dataclass(frozen=True, eq=False)
-class MetricsMsg:
-    """One step's cost of being agent `sender`, for the logger."""
-
-    step: int
-    sender: int
-    solve_ms: float  # the local solver (25)
-    compute_ms: float  # the whole local step: warm start, path fit, solve, relaxation (29)
-    barrier_ms: float
-    bytes_sent: int
-    fallbacks: int
-    dropped: int
-    cpu_ms: float  # the whole process's CPU time since its previous step, every thread's
+    # The sender's metrics of its previous step, riding along instead of a put of their
+    # own; None on an agent's first command.
+    metrics: MetricsMsg | None = None
 
 
 @dataclass(frozen=True, eq=False)

@@ -641,8 +641,9 @@ def cmd_bench_rounds(args: argparse.Namespace) -> int:
     # time, messaging and zenoh's own threads included, over the same steps.
     agent_cpu = np.array(rep["cpu_ms"][1:-1], float)
     cpu = np.asarray(rep["plant_cpu_ms"][1:], float) + agent_cpu.sum(axis=1)
-    # A state, a command and metrics per vehicle, and an ADMM packet per directed link.
-    messages = 3 * scn.vehicles + 2 * len(scn.edges)
+    # A state and a command (its metrics riding on it) per vehicle, and an ADMM packet
+    # per directed link.
+    messages = 2 * scn.vehicles + 2 * len(scn.edges)
     local = np.array(rep["compute_ms"][1:-1], float)
     # What moving a message costs, both ends and zenoh's threads included: the CPU of a
     # step outside the agents' local steps, per message of the step.

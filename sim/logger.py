@@ -58,6 +58,7 @@ _PLAN_POINTS = 51
 _PATH_DENSITY = 2.0
 # Steps kept waiting for missing pieces; older ones can no longer complete in practice.
 _MAX_PENDING = 64
+_METRICS_SLACK = 4  # steps
 # After the plant has gone, the last metrics may still be on their way from the agents.
 _QUIET_S, _QUIET_MAX_S = 0.3, 3.0
 # Rows wait at most this long (s) before they are logged and flushed: what a killed
@@ -475,6 +476,8 @@ class FleetLogger:
         if isinstance(msg, MetricsMsg):
             self._offer_metrics(msg)
             return
+        if isinstance(msg, CmdMsg) and msg.metrics is not None:
+            self._offer_metrics(msg.metrics)
         if isinstance(msg, CmdMsg) and (msg.degree, msg.horizon) != (self._degree, self._horizon):
             self.drops.count("value", f"{key}: a plan of another horizon or degree")
             return
@@ -544,9 +547,15 @@ class FleetLogger:
             self._dropped[i] = msg.dropped
         step = self._metrics.setdefault(k, {})
         step[i] = msg
-        if len(step) == self.N:
-            for j in sorted(s for s in self._metrics if s <= k):
-                self._emit_metrics(j)
+        if len(step) < self.N:
+            return
+        # In order. The metrics of a step ride on the agents' next commands, over links
+        # that need not keep the order between them: a step still missing some is given
+        # up only once a step _METRICS_SLACK later is whole.
+        for j in sorted(self._metrics):
+            if j > k or (len(self._metrics[j]) < self.N and j > k - _METRICS_SLACK):
+                break
+            self._emit_metrics(j)
 
     def _emit_metrics(self, k: int) -> None:
         step = self._metrics.pop(k)

@@ -99,14 +99,23 @@ def run_plant(
     lock = threading.Lock()
     current = {"step": 0}
 
+    def keep(metrics: MetricsMsg) -> None:
+        with lock:
+            report.metrics[metrics.step, metrics.sender] = metrics
+
     def on_cmd(key: str, payload: bytes) -> None:
-        if msg := receive(decoder, drops, key, payload, current["step"]):
-            cmds.offer(msg.sender, msg.step, 0, msg)
+        # Stale commands are still read for the metrics that ride on them.
+        if msg := receive(decoder, drops, key, payload, 0):
+            if msg.metrics is not None:
+                keep(msg.metrics)
+            if msg.step >= current["step"]:
+                cmds.offer(msg.sender, msg.step, 0, msg)
+            else:
+                drops.count("stale", f"{key}: step {msg.step} < current {current['step']}")
 
     def on_metrics(key: str, payload: bytes) -> None:
         if msg := receive(decoder, drops, key, payload, 0):
-            with lock:
-                report.metrics[msg.step, msg.sender] = msg
+            keep(msg)
 
     subs = [
         bus.subscribe(f"{keys.prefix(fleet)}/{keys.Kind.CMD}/*", on_cmd),

@@ -39,7 +39,7 @@ def test_bench_rounds_splits_the_step_and_accounts_for_every_process_cpu(capsys)
     out = json.loads(capsys.readouterr().out)
     assert out["agents"] == 6 and out["steps"] == 28  # step 0 (K_init rounds) left out
     # A state, a command and metrics per vehicle, and a packet each way on the 6 edges.
-    assert out["messages_per_step"] == 3 * 6 + 2 * 6
+    assert out["messages_per_step"] == 2 * 6 + 2 * 6
     assert out["step_ms_median"] == pytest.approx(
         out["solve_ms_median"] + out["overhead_ms_median"], rel=0.5
     )

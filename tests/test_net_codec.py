@@ -115,6 +115,59 @@ def test_metrics_round_trip():
     ) == (9, 0, 0.4, 1.25, 4096, 1, 2, 3.5)
 
 
+def riding(**kw) -> MetricsMsg:
+    fields = dict(step=3, sender=3, solve_ms=0.4, compute_ms=0.6, barrier_ms=1.0)
+    fields |= dict(bytes_sent=274, fallbacks=0, dropped=1, cpu_ms=1.5)
+    return MetricsMsg(**(fields | kw))
+
+
+def test_a_command_carries_its_senders_metrics_of_the_previous_step():
+    got = decoder().decode(keys.cmd(F, 3), encode(cmd_msg(metrics=riding())), current_step=4)
+    assert isinstance(got.metrics, MetricsMsg)
+    m = got.metrics
+    assert (m.step, m.sender, m.solve_ms, m.bytes_sent, m.dropped, m.cpu_ms) == (
+        3,
+        3,
+        0.4,
+        274,
+        1,
+        1.5,
+    )
+    assert decoder().decode(keys.cmd(F, 3), encode(cmd_msg()), current_step=4).metrics is None
+
+
+@pytest.mark.parametrize(
+    ("metrics", "reason"),
+    [
+        (riding(sender=2), "sender"),  # another agent's metrics
+        (riding(step=4), "value"),  # not of a step before the command's
+        (riding(bytes_sent=-1), "value"),
+    ],
+)
+def test_riding_metrics_are_checked_like_metrics_of_their_own(metrics, reason):
+    assert rejection(keys.cmd(F, 3), encode(cmd_msg(metrics=metrics))).reason == reason
+
+
+@pytest.mark.parametrize(
+    ("m", "reason"),
+    [
+        (5, "type"),
+        ([1, 2], "type"),
+        ({"k": 3}, "field"),  # a map without the metrics' fields
+        ({**msgpack.unpackb(encode(riding()), raw=False), "x": 1}, "field"),  # v, T, x extra
+        ({**msgpack.unpackb(encode(riding()), raw=False), "sm": float("nan")}, "field"),
+    ],
+)
+def test_malformed_riding_metrics_are_rejected(m, reason):
+    assert rejection(keys.cmd(F, 3), tamper(cmd_msg(), m=m)).reason == reason
+
+
+def test_nonfinite_riding_metrics_are_rejected():
+    obj = msgpack.unpackb(encode(riding(solve_ms=float("inf"))), raw=False)
+    del obj["v"], obj["T"]
+    assert rejection(keys.cmd(F, 3), tamper(cmd_msg(), m=obj)).reason == "nonfinite"
+
+
 def test_big_endian_and_integer_input_arrays_are_encoded_as_little_endian_float64():
     w = np.arange(N, dtype=">i4")
     got = decoder().decode(keys.admm(F, 1, 2), encode(admm_msg(w=w)), current_step=0)
