@@ -33,11 +33,14 @@ from net.barrier import NeighbourBarrier
 from net.bus import Bus
 from net.codec import WIRE_DTYPES, Decoder, Rejected, encode, receive
 from net.drops import DropCounter
+from net.health import Health
 from net.link import LinkConfig, LinkEmulator, link_seed, lockstep_fate
 from net.membership import Membership
 from net.messages import AdmmMsg, CmdMsg, MetricsMsg, StateMsg
 
 log = logging.getLogger("flotilla.agent")
+# A solve that ran out of iterations: the SQP's status and IPOPT's.
+_TRUNCATED = frozenset({"max_iter", "Maximum_Iterations_Exceeded"})
 
 
 def plan_to_msg(
@@ -167,6 +170,7 @@ def run_agent(
     barrier: NeighbourBarrier[np.ndarray] = NeighbourBarrier(nbrs, timing.barrier_timeout, drops)
     inbox = Inbox()
     current = {"step": 0}
+    health = Health(bus, fleet, "agent", agent, nbrs, drops)
 
     def on_state(key: str, payload: bytes) -> None:
         if msg := receive(decoder, drops, key, payload, current["step"]):
@@ -184,6 +188,7 @@ def run_agent(
                 drops.count("emulated-loss", f"{key}: lost or later than the round")
                 barrier.offer(msg.sender, msg.step, msg.round, None)
                 return
+            health.heard(msg.sender)
             barrier.offer(msg.sender, msg.step, msg.round, msg.w)
 
     if emulation is not None and timing.realtime:
@@ -212,6 +217,7 @@ def run_agent(
     if not members.wait_for(expected, timing.startup_timeout):
         missing = sorted(expected - members.alive())
         log.error("agent %d: gave up waiting for %s", agent, ", ".join(missing))
+        health.close()
         return 3
     plant_watch = bus.watch_alive(keys.alive(fleet, "plant", 0), on_alive)
     # What a neighbour that rejoins starts from: the last plan, as it was sent.
@@ -279,6 +285,7 @@ def run_agent(
                 out = core.plan(mem, x, msg.t, k, advance=not first and r == 0)
                 compute_ms += (time.perf_counter() - t0) * 1e3
             solve_ms += out.solve_ms
+            health.truncated += out.status in _TRUNCATED
             if r == rounds - 1:
                 plan = plan_to_msg(out.plan, agent, core.problem.command_degree, h.T, metrics)
                 cmd = encode(plan)
@@ -314,9 +321,12 @@ def run_agent(
             drops.total(),
             (cpu - since) * 1e3,
         )
+        health.fallbacks = out.memory.fallbacks
+        health.step(k, solve_ms, barrier_ms, metrics.cpu_ms)
         last = k
     if metrics is not None:  # no command follows the last step's
         bus.publish(metrics_key, encode(metrics))
+    health.close()
     for s in (*subs, plant_watch, spline, reaper):
         s.undeclare()
     members.close()

@@ -36,6 +36,10 @@ class Token(Protocol):
 class Bus(Protocol):
     def publish(self, key: str, payload: bytes) -> None: ...
 
+    def sent(self) -> dict[str, tuple[int, int]]:
+        """Puts and bytes published so far, by key (for the process's health report)."""
+        ...
+
     def subscribe(self, key_expr: str, callback: Callback) -> Subscription:
         """`callback(key, payload)` for every publication on a key in `key_expr`
         (wildcards `*` and `**`)."""
@@ -59,6 +63,21 @@ class Bus(Protocol):
         ...
 
     def close(self) -> None: ...
+
+
+class _Sent:
+    """What one key has published: two additions a put, read once a second."""
+
+    __slots__ = ("bytes", "publisher", "puts")
+
+    def __init__(self, publisher: object = None) -> None:
+        self.publisher = publisher
+        self.puts = 0
+        self.bytes = 0
+
+
+def _snapshot(sent: dict[str, _Sent]) -> dict[str, tuple[int, int]]:
+    return {key: (c.puts, c.bytes) for key, c in list(sent.items())}
 
 
 class _Handle:
@@ -176,11 +195,18 @@ class MemoryBus:
         self._declared: dict[int, _Handle] = {}
         self._ids = itertools.count()
         self._closed = False
+        self._sent: dict[str, _Sent] = {}
 
     def publish(self, key: str, payload: bytes) -> None:
         if self._closed:
             raise RuntimeError("bus is closed")
         self.hub.publish(key, bytes(payload))
+        count = self._sent.get(key) or self._sent.setdefault(key, _Sent())
+        count.puts += 1
+        count.bytes += len(payload)
+
+    def sent(self) -> dict[str, tuple[int, int]]:
+        return _snapshot(self._sent)
 
     def subscribe(self, key_expr: str, callback: Callback) -> Subscription:
         return self._own(self.hub.subscribe(key_expr, callback))
@@ -234,7 +260,7 @@ class ZenohBus:
     def __init__(self, session: zenoh.Session) -> None:
         self._session = session
         self._lock = threading.Lock()
-        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._publishers: dict[str, _Sent] = {}
         self._declared: dict[int, object] = {}
         self._ids = itertools.count()
 
@@ -247,12 +273,20 @@ class ZenohBus:
         return self._session
 
     def publish(self, key: str, payload: bytes) -> None:
-        publisher = self._publishers.get(key)
-        if publisher is None:
-            with self._lock:
-                publisher = self._publishers.get(key)
-                if publisher is None:
-                    publisher = self._session.declare_publisher(
+        sent = self._publishers.get(key) or self._declare(key)
+        sent.publisher.put(payload)
+        sent.puts += 1
+        sent.bytes += len(payload)
+
+    def sent(self) -> dict[str, tuple[int, int]]:
+        return _snapshot(self._publishers)
+
+    def _declare(self, key: str) -> _Sent:
+        with self._lock:
+            sent = self._publishers.get(key)
+            if sent is None:
+                sent = _Sent(
+                    self._session.declare_publisher(
                         key,
                         # A packet of one ADMM round must not wait in a batch.
                         express=True,
@@ -263,8 +297,9 @@ class ZenohBus:
                         # block.wait_before_close), then zenoh closes that link.
                         congestion_control=zenoh.CongestionControl.BLOCK,
                     )
-                    self._publishers[key] = publisher
-        publisher.put(payload)
+                )
+                self._publishers[key] = sent
+        return sent
 
     def subscribe(self, key_expr: str, callback: Callback) -> Subscription:
         def deliver(sample: zenoh.Sample) -> None:

@@ -29,6 +29,7 @@ class Kind(StrEnum):
     ALIVE = "alive"  # liveliness token of a role's process i
     SPLINE = "spline"  # agent i's queryable: its last plan, for a neighbour that rejoins
     STATUS = "status"  # plant → logger: vehicle i holds (its agent is gone), or no longer
+    HEALTH = "health"  # a role's process i, once a second: its own account, for `flotilla top`
 
 
 # How many ids follow the kind chunk in a key.
@@ -40,6 +41,7 @@ _ARITY = {
     Kind.ALIVE: 1,
     Kind.SPLINE: 1,
     Kind.STATUS: 1,
+    Kind.HEALTH: 1,
 }
 
 
@@ -48,7 +50,7 @@ class ParsedKey:
     fleet: str
     kind: Kind
     ids: tuple[int, ...]
-    role: str | None = None  # only for Kind.ALIVE
+    role: str | None = None  # only for Kind.ALIVE and Kind.HEALTH
 
 
 def prefix(fleet: str) -> str:
@@ -117,6 +119,10 @@ def alive(fleet: str, role: str, i: int) -> str:
     return f"{prefix(fleet)}/{Kind.ALIVE}/{member(role, i)}"
 
 
+def health(fleet: str, role: str, i: int) -> str:
+    return f"{prefix(fleet)}/{Kind.HEALTH}/{member(role, i)}"
+
+
 def alive_all(fleet: str) -> str:
     return f"{prefix(fleet)}/{Kind.ALIVE}/**"
 
@@ -132,7 +138,7 @@ def parse(key: str) -> ParsedKey:
     except ValueError:
         raise Rejected("key", f"{key!r} has unknown kind {kind_chunk!r}") from None
     role = None
-    if kind is Kind.ALIVE:
+    if kind in (Kind.ALIVE, Kind.HEALTH):
         role, rest = rest[0], rest[1:]
         if role not in ROLES:
             raise Rejected("key", f"{key!r} has unknown role {role!r}")

@@ -74,12 +74,12 @@ def fleet_acl(fleet: str, agents: int) -> dict:
         _rule(
             "plant-publish",
             PUBLISH,
-            [f"{p}/state/*", f"{p}/status/*", f"{p}/alive/plant/0"],
+            [f"{p}/state/*", f"{p}/status/*", f"{p}/alive/plant/0", f"{p}/health/plant/0"],
         ),
         _rule("plant-read", READ, [f"{p}/cmd/*", f"{p}/metrics/*", f"{p}/alive/**"]),
         # A resumed plant asks the agents for the commands its predecessor may have missed.
         _rule("plant-ask", ASK, [f"{p}/spline/*"]),
-        _rule("observer-publish", PUBLISH, [f"{p}/alive/logger/*"]),
+        _rule("observer-publish", PUBLISH, [f"{p}/alive/logger/*", f"{p}/health/logger/*"]),
         _rule("observer-read", READ, [f"{p}/**"]),
         # Routing to subscribers is the router's egress: whatever a sender was allowed
         # to publish may reach whoever was allowed to subscribe.
@@ -114,6 +114,7 @@ def fleet_acl(fleet: str, agents: int) -> dict:
                     f"{p}/cmd/{i}",
                     f"{p}/metrics/{i}",
                     f"{p}/alive/agent/{i}",
+                    f"{p}/health/agent/{i}",
                 ],
             ),
             _rule(f"{u}-read", READ, [f"{p}/state/{i}", f"{p}/admm/*/{i}", f"{p}/alive/**"]),

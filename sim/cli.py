@@ -220,6 +220,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--save", type=Path, metavar="FILE.rrd", help="write a recording")
     _net_args(p, prefix="zenoh-")
 
+    from sim import top
+
+    top.add_parser(sub, _scenario_args, _net_args)
+
     p = sub.add_parser(
         "compose",
         help="write the docker compose file of a fleet",
@@ -540,6 +544,12 @@ def cmd_logger(args: argparse.Namespace) -> int:
         bus.close()
 
 
+def cmd_top(args: argparse.Namespace) -> int:
+    from sim.top import main as run_top
+
+    return run_top(args)
+
+
 def cmd_bench_logger(args: argparse.Namespace) -> int:
     import io
     import tempfile
@@ -834,6 +844,7 @@ def main(argv: list[str] | None = None) -> int:
         "compose": cmd_compose,
         "credentials": cmd_credentials,
         "logger": cmd_logger,
+        "top": cmd_top,
         "experiment": cmd_experiment,
         "netns": cmd_netns,
         "bench": {"solve": cmd_bench_solve, "rounds": cmd_bench_rounds, "logger": cmd_bench_logger},

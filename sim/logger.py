@@ -43,6 +43,7 @@ from net import keys
 from net.bus import Bus, Subscription, Token, ZenohBus
 from net.codec import Decoder, receive
 from net.drops import DropCounter
+from net.health import Health
 from net.messages import CmdMsg, MetricsMsg, StateMsg, StatusMsg
 from net.session import ZenohConfig
 from sim.blueprint import blueprint
@@ -385,6 +386,7 @@ class FleetLogger:
         self._worker: threading.Thread | None = None
         self._handles: list[Subscription | Token] = []
         self.error: BaseException | None = None
+        self.health: Health | None = None  # the logger process's report, for `flotilla top`
 
     # -- the shell ---------------------------------------------------------------------
 
@@ -524,6 +526,8 @@ class FleetLogger:
         self.rows.log_step(k, [pieces.states[i] for i in order], [pieces.plans[i] for i in order])
         self.logged.append(k)
         self.last = k
+        if self.health is not None:
+            self.health.step(k)
 
     def _give_up(self, k: int) -> None:
         pieces = self._pending.pop(k)
@@ -565,9 +569,11 @@ class FleetLogger:
 
 def run_logger(logger: FleetLogger, bus: Bus, stop: threading.Event) -> int:
     """The logger process: log until the plant has gone or `stop` is set."""
+    logger.health = Health(bus, logger.fleet, "logger", 0, drops=logger.drops)
     finish = logger.attach(bus)
     log.info("logger: watching fleet %r", logger.fleet)
     logger.wait(stop)
+    logger.health.close()
     try:
         finish()
     except RuntimeError:

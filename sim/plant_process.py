@@ -33,6 +33,7 @@ from net.barrier import NeighbourBarrier
 from net.bus import Bus
 from net.codec import Decoder, encode, receive
 from net.drops import DropCounter
+from net.health import Health
 from net.membership import Membership
 from net.messages import CmdMsg, MetricsMsg, StateMsg, StatusMsg
 from sim import journal
@@ -127,12 +128,14 @@ def run_plant(
     path = out / journal.NAME if out is not None and timing.realtime else None
     resumed, resume_at = journal.read(path, header) if path and timing.resume else (None, None)
     token = bus.declare_alive(keys.alive(fleet, "plant", 0))
+    health = Health(bus, fleet, "plant", 0, drops=drops)
     agents = {keys.member("agent", i) for i in range(N)}
     # A plant that resumes a running fleet goes on with whoever is there.
     wait = min(timing.startup_timeout, 2.0) if resumed else timing.startup_timeout
     if not members.wait_for(agents, wait) and not resumed:
         missing = ", ".join(sorted(agents - members.alive()))
         log.error("plant: gave up waiting for %s", missing)
+        health.close()
         return 3, report
     log.info(
         "plant: %d agents up, %d steps, %s",
@@ -194,10 +197,14 @@ def run_plant(
         report.wait_ms.append((t_got - t_step) * 1e3)
         report.integrate_ms.append((t_done - t_got) * 1e3)
         report.missed.append(late)
+        health.missed += len(late)
         if k:
             report.step_ms.append((t_step - last_start) * 1e3)
             report.cpu_ms.append((cpu - last_cpu) * 1e3)
+            # The step before this one: its CPU time closes here.
+            health.step(k - 1, cpu_ms=report.cpu_ms[-1])
         last_start, last_cpu = t_step, cpu
+    health.close()
     for i in range(N):  # the final state tells the agents the run is over
         bus.publish(state_keys[i], encode(StateMsg(steps, steps * dt, i, X[i])))
     if record is not None:
