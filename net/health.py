@@ -131,7 +131,7 @@ class Health:
         self._thread = threading.Thread(target=self._run, name=f"health-{role}-{i}", daemon=True)
         self._thread.start()
 
-    # -- the hot path: an append or a store, nothing else ---------------------------------
+    # -- the hot path: an append, a store, a clock read; a snapshot once a period -------
 
     def step(
         self,
@@ -142,6 +142,11 @@ class Health:
     ) -> None:
         self.last_step = k
         self._window.append((solve_ms, barrier_ms, cpu_ms))
+        # Rates are counted between marks taken at step boundaries, once a period: a
+        # window then holds whole steps, and a rate is exact to the clock's jitter.
+        now = time.monotonic()
+        if now >= self._marks[-1][0] + self._period:
+            self._marks.append((now, k, self._bus.sent()))
 
     def heard(self, j: int) -> None:
         if j in self._heard:
@@ -154,10 +159,12 @@ class Health:
         now = time.monotonic()
         window, self._window = self._window, []  # one swap: the control thread goes on
         self._windows.append(window)
-        sent, step = self._bus.sent(), self.last_step
-        t0, step0, sent0 = self._marks[0]
-        self._marks.append((now, step, sent))
-        span = max(now - t0, 1e-9)
+        step = self.last_step
+        if now >= self._marks[-1][0] + 1.5 * self._period:
+            # No steps (the logger) or none for a while: mark here, so rates fall to 0.
+            self._marks.append((now, step, self._bus.sent()))
+        (t0, step0, sent0), (t1, step1, sent) = self._marks[0], self._marks[-1]
+        span = max(t1 - t0, 1e-9)
         classes: dict[str, list[int]] = {}
         for key, (puts, nbytes) in sent.items():
             kind = key.split("/")[2] if key.count("/") >= 3 else "?"
@@ -175,7 +182,7 @@ class Health:
             id=self.id,
             step=step,
             window_s=span,
-            step_hz=max(step - max(step0, 0), 0) / span if step0 >= 0 else len(steps) / span,
+            step_hz=max(step1 - step0, 0) / span if step0 >= 0 else 0.0,
             rates=rates,
             heard_ms={
                 j: None if math.isnan(t) else (now - t) * 1e3 for j, t in self._heard.items()
