@@ -22,7 +22,6 @@ from pathlib import Path
 
 import msgpack
 import numpy as np
-import pytest
 from PIL import Image
 from rerun.chunk import RrdReader
 
@@ -35,6 +34,7 @@ from sim.logger import FleetLogger, Sinks, open_recording
 from sim.netcfg import zenoh_config
 from sim.plant import PlantCore
 from sim.scenario import load
+from tests.system_deps import unavailable
 from tests.test_runtime import CLI, fleet_args, free_port_base
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
@@ -444,7 +444,7 @@ def _lines(proc: subprocess.Popen) -> queue.Queue[str]:
 def test_the_web_viewer_shows_the_fleet_in_a_real_browser(tmp_path: Path) -> None:
     chromium = shutil.which("chromium")
     if chromium is None:
-        pytest.fail("no chromium: this test needs Debian's chromium (apt-get install -y chromium)")
+        unavailable(["chromium"], "this test needs a real browser, Debian's chromium")
     port = free_port_base(8)
     web = free_port_base(3)
     grpc, devtools = web + 1, web + 2

@@ -1,13 +1,15 @@
 """A fleet spread over network namespaces reproduces the loopback run.
 
-Needs root and iproute2 (`ip netns`, `tc`), which CI has; where they are missing the
-test fails and says what is missing, rather than passing without having run.
+Needs root and iproute2 (`ip netns`, `tc`), which .ci/install-test-deps provides as
+root; it skips, saying why, only where that script could not (tests/system_deps.py), and
+fails anywhere else.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -18,6 +20,7 @@ import pytest
 from sim import netns
 from sim.inprocess import run_shells
 from sim.scenario import load
+from tests.system_deps import unavailable
 
 CLI = [sys.executable, "-m", "sim.cli"]
 
@@ -26,7 +29,10 @@ CLI = [sys.executable, "-m", "sim.cli"]
 def tag() -> str:
     """A namespace prefix of this test's own; whatever is left of it is deleted."""
     problems = netns.missing_facilities()
-    assert not problems, "the namespace test cannot run here: it needs " + "; ".join(problems)
+    if problems:
+        needs = [n for n in ("ip", "tc") if shutil.which(n) is None]
+        needs += ["root"] if os.geteuid() != 0 else [] if needs else ["netns"]
+        unavailable(needs, "the namespace test needs " + "; ".join(problems))
     t = f"t{os.getpid()}"
     yield t
     mine = [n for n in netns.existing() if n.startswith(f"fl-{t}-")]
