@@ -9,8 +9,9 @@ and, loaded from one shared library file, is the same physical memory in every p
 
 The library is cached under the source's hash, so a problem's structure is compiled
 once per machine; a lock makes the agents that start together wait for the first one
-rather than compile it six times. Without a compiler, or when compiling fails, the
-function stays on the virtual machine, with one warning.
+rather than compile it six times, and the one that compiles says so and how long it
+took. Without a compiler, or when compiling fails, the function stays on the virtual
+machine, with one warning.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import time
 from pathlib import Path
 
 import casadi as ca
@@ -41,7 +43,12 @@ def compiled(f: ca.Function, cache: Path | None = None) -> ca.Function:
     be compiled here."""
     compiler = shutil.which(os.environ.get("CC", "cc"))
     if compiler is None:
-        log.warning("no C compiler: %s stays on CasADi's virtual machine", f.name())
+        log.warning(
+            "no C compiler: %s stays on CasADi's virtual machine, and solves take 3 to 4 "
+            "times as long; install one (apt-get install gcc, or set CC) or set "
+            "solver.compile=false",
+            f.name(),
+        )
         return f
     cache = cache or cache_dir()
     with tempfile.TemporaryDirectory() as tmp:
@@ -56,7 +63,16 @@ def compiled(f: ca.Function, cache: Path | None = None) -> ca.Function:
             with open(cache / f"{library.name}.lock", "w") as lock:
                 fcntl.flock(lock, fcntl.LOCK_EX)
                 if not library.exists():
+                    # Once per machine and problem: say so, it takes a while.
+                    log.info(
+                        "compiling %s with %s, once for this machine (cached in %s)",
+                        f.name(),
+                        compiler,
+                        cache,
+                    )
+                    t0 = time.perf_counter()
                     _compile(compiler, source, library)
+                    log.info("compiled %s in %.1f s", f.name(), time.perf_counter() - t0)
         except (OSError, subprocess.CalledProcessError) as e:
             log.warning("%s stays on CasADi's virtual machine: %s", f.name(), e)
             return f

@@ -52,9 +52,11 @@ class SolverConfig:
     plugin: str = "gauss-newton"  # or "ipopt", the reference
     max_iter: int = 30
     tol: float = 1e-8
-    # Compile the SQP's functions to machine code (agents.compiled): faster solves that
-    # stay as fast with many agents per core; needs a C compiler, once per machine.
-    compile: bool = False
+    # Compile the SQP's functions to machine code (agents.compiled): solves 3 to 4 times
+    # faster, that stay as fast with many agents per core. With a C compiler only, once
+    # per machine and problem; without one they stay on the virtual machine, with a
+    # warning (false: without the warning).
+    compile: bool = True
 
 
 @dataclass(frozen=True)

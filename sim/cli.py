@@ -832,9 +832,24 @@ def cmd_bench_solve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _compile_messages() -> None:
+    """Compiling the solver's functions, once per machine, takes seconds: every command
+    says so on stderr, whether or not it logs anything else."""
+    import logging
+
+    log = logging.getLogger("flotilla.compiled")
+    if not log.handlers:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(name)s: %(message)s"))
+        log.addHandler(handler)
+        log.setLevel(logging.INFO)
+        log.propagate = False
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    _compile_messages()
     handlers = {
         "simulate": cmd_simulate,
         "agent": cmd_agent,

@@ -1,5 +1,7 @@
 """The Gauss–Newton SQP finds the same local optimum as IPOPT."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -49,8 +51,8 @@ SMALL = ["horizon.breakpoints=5", "horizon.quadrature_nodes=4", "horizon.fit_nod
 
 def test_compiled_functions_solve_as_the_virtual_machine_does(tmp_path, monkeypatch) -> None:
     monkeypatch.setenv("FLOTILLA_CACHE", str(tmp_path))
-    vm = _plans(load("marine", SMALL))
-    native = _plans(load("marine", [*SMALL, "solver.compile=true"]))
+    vm = _plans(load("marine", [*SMALL, "solver.compile=false"]))
+    native = _plans(load("marine", SMALL))  # compiled by default, with a compiler here
     libraries = sorted(tmp_path.glob("*.so"))
     assert [p.name.split("-")[0] for p in libraries] == ["merit", "oracle"]
     for a, b in zip(vm, native, strict=True):
@@ -62,12 +64,26 @@ def test_compiled_functions_solve_as_the_virtual_machine_does(tmp_path, monkeypa
     assert [p.stat().st_mtime_ns for p in sorted(tmp_path.glob("*.so"))] == stamps
 
 
+def test_the_solver_is_compiled_by_default_and_the_first_run_says_how_long_it_took(
+    tmp_path, monkeypatch, caplog
+) -> None:
+    monkeypatch.setenv("FLOTILLA_CACHE", str(tmp_path))
+    with caplog.at_level("INFO", logger="flotilla.compiled"):
+        _plans(load("marine", SMALL), steps=1)
+    assert "compiling oracle with" in caplog.text, caplog.text
+    assert re.search(r"compiled oracle in \d+\.\d s", caplog.text), caplog.text
+    caplog.clear()
+    with caplog.at_level("INFO", logger="flotilla.compiled"):
+        _plans(load("marine", SMALL), steps=1)
+    assert "compiling" not in caplog.text  # once per machine
+
+
 def test_without_a_compiler_the_functions_stay_on_the_virtual_machine(
     tmp_path, monkeypatch, caplog
 ) -> None:
     monkeypatch.setenv("FLOTILLA_CACHE", str(tmp_path))
     monkeypatch.setenv("CC", "no-such-compiler")
     with caplog.at_level("WARNING", logger="flotilla.compiled"):
-        plans = _plans(load("marine", [*SMALL, "solver.compile=true"]), steps=1)
+        plans = _plans(load("marine", SMALL), steps=1)  # the default: compile if one can
     assert "no C compiler: oracle stays on CasADi's virtual machine" in caplog.text
     assert not list(tmp_path.glob("*.so")) and np.isfinite(plans[0].S).all()
