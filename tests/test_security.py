@@ -74,8 +74,15 @@ def test_the_router_drops_what_a_process_may_not_publish(secure) -> None:
     agent1.put("flotilla/marine/state/1", b"spoofed")  # the plant's key
     agent1.put("flotilla/marine/cmd/1", b"own")
     plant.put("flotilla/marine/state/0", b"for agent 0 only")
+    observer = _client(port, "observer", creds["observer"])  # the one that reads reports
+    sub_health = observer.declare_subscriber("flotilla/marine/health/**", on)
     time.sleep(0.5)
-    assert got == ["flotilla/marine/cmd/1"]
+    agent1.put("flotilla/marine/health/agent/0", b"spoofed")  # another agent's report
+    agent1.put("flotilla/marine/health/agent/1", b"own report")
+    time.sleep(0.5)
+    assert got == ["flotilla/marine/cmd/1", "flotilla/marine/health/agent/1"]
+    sub_health.undeclare()
+    observer.close()
     sub.undeclare()
     spy.undeclare()
     plant.close()
@@ -100,6 +107,39 @@ def launch_matches_the_normal_run(overrides: list[str], steps: int, out: Path) -
 def test_a_secure_run_is_the_normal_run(secure, tmp_path: Path) -> None:
     summary = launch_matches_the_normal_run(secure[1], 30, tmp_path)
     assert summary["fleet"]["fallbacks"] == 0
+
+
+def test_top_watches_a_secure_fleet_as_the_observer(secure, tmp_path: Path) -> None:
+    _, overrides, _, _ = secure
+    sets = [x for o in overrides for x in ("--set", o)]
+    args = ["marine", *sets, "--realtime", "--speed", "10", "--duration", "600"]
+    log = tmp_path / "launch.log"
+    launch = subprocess.Popen(
+        [*CLI, "launch", *args, "--out", str(tmp_path / "run")],
+        stdout=log.open("w"),
+        stderr=subprocess.STDOUT,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while "processes ready" not in log.read_text():
+            assert time.monotonic() < deadline and launch.poll() is None, log.read_text()
+            time.sleep(0.2)
+        top = subprocess.run(
+            [*CLI, "top", *sets, "marine", "--json", "--seconds", "3"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    finally:
+        launch.terminate()
+        launch.wait(30)
+    assert top.returncode == 0, top.stderr
+    last = json.loads(top.stdout.splitlines()[-1])
+    rows = {r["name"]: r for r in last["processes"]}
+    # Every report passed the router's rules, and the observer may read them all.
+    for name in ["plant/0", *(f"agent/{i}" for i in range(6))]:
+        assert rows[name]["up"] and rows[name]["report_age_s"] is not None, rows[name]
+    assert rows["agent/0"]["rates"]["cmd"]["keys"] == 1
 
 
 def test_secure_mode_needs_a_router_and_every_password(tmp_path: Path) -> None:
