@@ -14,7 +14,7 @@ problem frame, Σ_j z_i[j] − ρ d_i s_i(t) (the linear term of (26) in σ) and
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import casadi as ca
@@ -233,4 +233,6 @@ class CentralProblem:
         spec = NlpSpec(
             x, p, ca.vertcat(*rs), phi, ca.vertcat(*gs), np.concatenate(lbg), np.concatenate(ubg)
         )
-        self.solver = Solver(spec, self.cfg.solver)
+        # Never compiled: the reference is solved for one run, and its oracle for six
+        # vehicles is 10 MB of C that gcc takes minutes over.
+        self.solver = Solver(spec, replace(self.cfg.solver, compile=False))

@@ -37,7 +37,9 @@ _GREEN, _RED, _YELLOW, _DIM, _RESET = "\x1b[32m", "\x1b[31m", "\x1b[33m", "\x1b[
 _STALE_STEPS = 2.0
 
 
-def add_parser(sub, scenario_args: Callable, net_args: Callable) -> None:
+def add_parser(
+    sub: argparse._SubParsersAction, scenario_args: Callable, net_args: Callable
+) -> None:
     p = sub.add_parser(
         "top",
         help="a live terminal view of a running fleet",
