@@ -145,7 +145,9 @@ def test_hostile_packets_are_dropped_counted_and_harmless(tmp_path: Path) -> Non
     bus = ZenohBus.open(zenoh_config(scn, None))
     try:
         members = Membership(bus, keys.prefix("marine"))
-        assert members.wait_for({keys.member("plant", 0)}, 60)
+        # Agent 0 too: it subscribes before its token, and a put before any route to it
+        # exists is lost (the plant's token comes while the agents may still start).
+        assert members.wait_for({keys.member("plant", 0), keys.member("agent", 0)}, 60)
         time.sleep(0.5)  # well into the run: step 0 is in the past
         for _ in range(3):  # each reason is logged once however often it comes
             for key, payload, _ in _bad_packets(0):
