@@ -145,9 +145,16 @@ def test_hostile_packets_are_dropped_counted_and_harmless(tmp_path: Path) -> Non
     bus = ZenohBus.open(zenoh_config(scn, None))
     try:
         members = Membership(bus, keys.prefix("marine"))
-        # Agent 0 too: it subscribes before its token, and a put before any route to it
-        # exists is lost (the plant's token comes while the agents may still start).
         assert members.wait_for({keys.member("plant", 0), keys.member("agent", 0)}, 60)
+        # A token can come through another peer before this session has a link of its
+        # own to agent 0, and a put before that link is lost: wait for the route.
+        for key in (keys.admm("marine", 1, 0), keys.cmd("marine", 2)):  # agent 0, plant
+            probe = bus.session.declare_publisher(key)
+            deadline = time.monotonic() + 60
+            while not probe.matching_status:
+                assert time.monotonic() < deadline, f"no route for {key}"
+                time.sleep(0.02)
+            probe.undeclare()
         time.sleep(0.5)  # well into the run: step 0 is in the past
         for _ in range(3):  # each reason is logged once however often it comes
             for key, payload, _ in _bad_packets(0):
