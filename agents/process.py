@@ -33,14 +33,19 @@ from net.barrier import NeighbourBarrier
 from net.bus import Bus
 from net.codec import WIRE_DTYPES, Decoder, Rejected, encode, receive
 from net.drops import DropCounter
+from net.health import Health
 from net.link import LinkConfig, LinkEmulator, link_seed, lockstep_fate
 from net.membership import Membership
 from net.messages import AdmmMsg, CmdMsg, MetricsMsg, StateMsg
 
 log = logging.getLogger("flotilla.agent")
+# A solve that ran out of iterations: the SQP's status and IPOPT's.
+_TRUNCATED = frozenset({"max_iter", "Maximum_Iterations_Exceeded"})
 
 
-def plan_to_msg(plan: Plan, sender: int, degree: int, horizon: float) -> CmdMsg:
+def plan_to_msg(
+    plan: Plan, sender: int, degree: int, horizon: float, metrics: MetricsMsg | None = None
+) -> CmdMsg:
     return CmdMsg(
         step=plan.step,
         t0=plan.t0,
@@ -51,6 +56,7 @@ def plan_to_msg(plan: Plan, sender: int, degree: int, horizon: float) -> CmdMsg:
         s=plan.S,
         frame=np.array([*plan.frame.origin, plan.frame.theta]),
         fallback=plan.fallback,
+        metrics=metrics,
     )
 
 
@@ -164,6 +170,7 @@ def run_agent(
     barrier: NeighbourBarrier[np.ndarray] = NeighbourBarrier(nbrs, timing.barrier_timeout, drops)
     inbox = Inbox()
     current = {"step": 0}
+    health = Health(bus, fleet, "agent", agent, nbrs, drops)
 
     def on_state(key: str, payload: bytes) -> None:
         if msg := receive(decoder, drops, key, payload, current["step"]):
@@ -181,6 +188,7 @@ def run_agent(
                 drops.count("emulated-loss", f"{key}: lost or later than the round")
                 barrier.offer(msg.sender, msg.step, msg.round, None)
                 return
+            health.heard(msg.sender)
             barrier.offer(msg.sender, msg.step, msg.round, msg.w)
 
     if emulation is not None and timing.realtime:
@@ -209,6 +217,7 @@ def run_agent(
     if not members.wait_for(expected, timing.startup_timeout):
         missing = sorted(expected - members.alive())
         log.error("agent %d: gave up waiting for %s", agent, ", ".join(missing))
+        health.close()
         return 3
     plant_watch = bus.watch_alive(keys.alive(fleet, "plant", 0), on_alive)
     # What a neighbour that rejoins starts from: the last plan, as it was sent.
@@ -222,6 +231,7 @@ def run_agent(
     rounds0 = max(1, cfg.admm.K_init)
     h = cfg.horizon
     mem, last, status = None, -1, 0
+    metrics: MetricsMsg | None = None  # the last step's, until they ride on a command
     admm_keys = {j: keys.admm(fleet, agent, j) for j in nbrs}
     wire = WIRE_DTYPES[encoding]
     cmd_key = keys.cmd(fleet, agent)
@@ -275,10 +285,13 @@ def run_agent(
                 out = core.plan(mem, x, msg.t, k, advance=not first and r == 0)
                 compute_ms += (time.perf_counter() - t0) * 1e3
             solve_ms += out.solve_ms
+            health.truncated += out.status in _TRUNCATED
             if r == rounds - 1:
-                cmd = encode(plan_to_msg(out.plan, agent, core.problem.command_degree, h.T))
+                plan = plan_to_msg(out.plan, agent, core.problem.command_degree, h.T, metrics)
+                cmd = encode(plan)
                 # The logger subscribes to the commands as well: one put serves both.
                 bus.publish(cmd_key, cmd)
+                metrics = None
                 latest["plan"] = cmd
             for j, w in out.outbox.items():
                 packet = encode(AdmmMsg(k, r, agent, j, w), wire)
@@ -297,23 +310,23 @@ def run_agent(
                 barrier_ms += (t1 - t0) * 1e3
                 compute_ms += (time.perf_counter() - t1) * 1e3
         cpu, since = time.process_time(), cpu
-        bus.publish(
-            metrics_key,
-            encode(
-                MetricsMsg(
-                    k,
-                    agent,
-                    solve_ms,
-                    compute_ms,
-                    barrier_ms,
-                    sent,
-                    out.memory.fallbacks,
-                    drops.total(),
-                    (cpu - since) * 1e3,
-                )
-            ),
+        metrics = MetricsMsg(
+            k,
+            agent,
+            solve_ms,
+            compute_ms,
+            barrier_ms,
+            sent,
+            out.memory.fallbacks,
+            drops.total(),
+            (cpu - since) * 1e3,
         )
+        health.fallbacks = out.memory.fallbacks
+        health.step(k, solve_ms, barrier_ms, metrics.cpu_ms)
         last = k
+    if metrics is not None:  # no command follows the last step's
+        bus.publish(metrics_key, encode(metrics))
+    health.close()
     for s in (*subs, plant_watch, spline, reaper):
         s.undeclare()
     members.close()

@@ -220,6 +220,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--save", type=Path, metavar="FILE.rrd", help="write a recording")
     _net_args(p, prefix="zenoh-")
 
+    from sim import top
+
+    top.add_parser(sub, _scenario_args, _net_args)
+
     p = sub.add_parser(
         "compose",
         help="write the docker compose file of a fleet",
@@ -550,6 +554,12 @@ def cmd_logger(args: argparse.Namespace) -> int:
         bus.close()
 
 
+def cmd_top(args: argparse.Namespace) -> int:
+    from sim.top import main as run_top
+
+    return run_top(args)
+
+
 def cmd_bench_logger(args: argparse.Namespace) -> int:
     import io
     import tempfile
@@ -651,8 +661,15 @@ def cmd_bench_rounds(args: argparse.Namespace) -> int:
     # time, messaging and zenoh's own threads included, over the same steps.
     agent_cpu = np.array(rep["cpu_ms"][1:-1], float)
     cpu = np.asarray(rep["plant_cpu_ms"][1:], float) + agent_cpu.sum(axis=1)
-    # A state, a command and metrics per vehicle, and an ADMM packet per directed link.
-    messages = 3 * scn.vehicles + 2 * len(scn.edges)
+    # A state and a command (its metrics riding on it) per vehicle, and an ADMM packet
+    # per directed link.
+    messages = 2 * scn.vehicles + 2 * len(scn.edges)
+    local = np.array(rep["compute_ms"][1:-1], float)
+    # What moving a message costs, both ends and zenoh's threads included: the CPU of a
+    # step outside the agents' local steps, per message of the step.
+    per_message_us = (cpu - local.sum(axis=1)) / messages * 1e3
+    # An agent process's CPU a step beyond its local step: its share of the messages.
+    agent_overhead = agent_cpu - local
     # The same run in one process over the in-memory bus, start-up excluded alike.
     inproc_s = float(np.sum(run_shells(scn, args.steps).step_ms)) / 1e3
     zenoh_s = float(np.sum(rep["step_ms"])) / 1e3
@@ -671,8 +688,10 @@ def cmd_bench_rounds(args: argparse.Namespace) -> int:
         "cpu_bound_ms_median": float(np.median(cpu)) / min(scn.vehicles + 1, os.cpu_count() or 1),
         "plant_cpu_ms_median": float(np.median(rep["plant_cpu_ms"][1:])),
         "agent_cpu_ms_median": float(np.median(agent_cpu)),
-        "local_step_ms_median": float(np.median(np.asarray(rep["compute_ms"][1:-1], float))),
+        "local_step_ms_median": float(np.median(local)),
         "messages_per_step": messages,
+        "cpu_per_message_us_median": float(np.median(per_message_us)),
+        "agent_overhead_ms_median": float(np.median(agent_overhead)),
         "run_s": zenoh_s,
         "inprocess_run_s": inproc_s,
         "run_ratio": zenoh_s / inproc_s,
@@ -696,6 +715,11 @@ def cmd_bench_rounds(args: argparse.Namespace) -> int:
             f" of which its local step {result['local_step_ms_median']:.2f}), "
             f"{messages} messages; on {os.cpu_count()} cores at least "
             f"{result['cpu_bound_ms_median']:.2f} ms a step"
+        )
+        print(
+            f"  CPU per message {result['cpu_per_message_us_median']:.0f} us (both ends, "
+            f"zenoh's threads included); each agent's CPU beyond its local step "
+            f"{result['agent_overhead_ms_median']:.3f} ms"
         )
         print(
             f"  whole run {zenoh_s:.2f} s over Zenoh, {inproc_s:.2f} s in one process "
@@ -818,9 +842,24 @@ def cmd_bench_solve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _compile_messages() -> None:
+    """Compiling the solver's functions, once per machine, takes seconds: every command
+    says so on stderr, whether or not it logs anything else."""
+    import logging
+
+    log = logging.getLogger("flotilla.compiled")
+    if not log.handlers:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(name)s: %(message)s"))
+        log.addHandler(handler)
+        log.setLevel(logging.INFO)
+        log.propagate = False
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    _compile_messages()
     handlers = {
         "simulate": cmd_simulate,
         "agent": cmd_agent,
@@ -830,6 +869,7 @@ def main(argv: list[str] | None = None) -> int:
         "compose": cmd_compose,
         "credentials": cmd_credentials,
         "logger": cmd_logger,
+        "top": cmd_top,
         "experiment": cmd_experiment,
         "netns": cmd_netns,
         "bench": {"solve": cmd_bench_solve, "rounds": cmd_bench_rounds, "logger": cmd_bench_logger},

@@ -43,6 +43,7 @@ from net import keys
 from net.bus import Bus, Subscription, Token, ZenohBus
 from net.codec import Decoder, receive
 from net.drops import DropCounter
+from net.health import Health
 from net.messages import CmdMsg, MetricsMsg, StateMsg, StatusMsg
 from net.session import ZenohConfig
 from sim.blueprint import blueprint
@@ -59,6 +60,7 @@ _PLAN_POINTS = 51
 _PATH_DENSITY = 2.0
 # Steps kept waiting for missing pieces; older ones can no longer complete in practice.
 _MAX_PENDING = 64
+_METRICS_SLACK = 4  # steps
 # After the plant has gone, the last metrics may still be on their way from the agents.
 _QUIET_S, _QUIET_MAX_S = 0.3, 3.0
 # Rows wait at most this long (s) before they are logged and flushed: what a killed
@@ -395,6 +397,7 @@ class FleetLogger:
         self._worker: threading.Thread | None = None
         self._handles: list[Subscription | Token] = []
         self.error: BaseException | None = None
+        self.health: Health | None = None  # the logger process's report, for `flotilla top`
 
     # -- the shell ---------------------------------------------------------------------
 
@@ -486,6 +489,8 @@ class FleetLogger:
         if isinstance(msg, MetricsMsg):
             self._offer_metrics(msg)
             return
+        if isinstance(msg, CmdMsg) and msg.metrics is not None:
+            self._offer_metrics(msg.metrics)
         if isinstance(msg, CmdMsg) and (msg.degree, msg.horizon) != (self._degree, self._horizon):
             self.drops.count("value", f"{key}: a plan of another horizon or degree")
             return
@@ -537,6 +542,8 @@ class FleetLogger:
         )
         self.logged.append(k)
         self.last = k
+        if self.health is not None:
+            self.health.step(k)
 
     def _give_up(self, k: int) -> None:
         pieces = self._pending.pop(k)
@@ -560,9 +567,15 @@ class FleetLogger:
             self._dropped[i] = msg.dropped
         step = self._metrics.setdefault(k, {})
         step[i] = msg
-        if len(step) == self.N:
-            for j in sorted(s for s in self._metrics if s <= k):
-                self._emit_metrics(j)
+        if len(step) < self.N:
+            return
+        # In order. The metrics of a step ride on the agents' next commands, over links
+        # that need not keep the order between them: a step still missing some is given
+        # up only once a step _METRICS_SLACK later is whole.
+        for j in sorted(self._metrics):
+            if j > k or (len(self._metrics[j]) < self.N and j > k - _METRICS_SLACK):
+                break
+            self._emit_metrics(j)
 
     def _emit_metrics(self, k: int) -> None:
         step = self._metrics.pop(k)
@@ -572,9 +585,11 @@ class FleetLogger:
 
 def run_logger(logger: FleetLogger, bus: Bus, stop: threading.Event) -> int:
     """The logger process: log until the plant has gone or `stop` is set."""
+    logger.health = Health(bus, logger.fleet, "logger", 0, drops=logger.drops)
     finish = logger.attach(bus)
     log.info("logger: watching fleet %r", logger.fleet)
     logger.wait(stop)
+    logger.health.close()
     try:
         finish()
     except RuntimeError:

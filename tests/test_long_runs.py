@@ -79,8 +79,9 @@ def test_a_long_run_stays_formed(results: dict, case: tuple) -> None:
     r = results[case]
     assert r["steps"] == STEPS
     # The error after forming stays at its level of the first third (measured 5.3 to
-    # 5.8 mm in both thirds of every case), and consensus on s holds (measured 1e-6 to
-    # 1e-4 without loss, up to 3.2e-3 with 20 % loss, unicycle at ΔT = 1).
+    # 5.6 mm in both thirds of every case), and consensus on s holds (measured 1e-6 to
+    # 7e-5 without loss, up to 1.1e-3 with 20 % loss, unicycle at ΔT = 1); 1e-2 is the
+    # verdict's threshold for a degraded run.
     assert r["late_error"] <= 2.0 * r["early_error"], r
     assert r["spread"] <= 1e-2, r
     assert r["verdict"]["status"] == "ok", r["verdict"]

@@ -300,6 +300,8 @@ CASES: dict[str, tuple[tuple[str, ...], Check]] = {
     "horizon.fit_nodes": (("horizon.fit_nodes=12",), _changes(2e-5)),  # measured 61 µm
     "horizon.fit_weight_length": (("horizon.fit_weight_length=30.0",), _changes(2e-3)),  # 5.9 mm
     "horizon.parametrisation": (("horizon.parametrisation=collocation",), _collocation),
+    # z moved whole by the old map instead of ρ s and the rest apart: measured 2.2 mm.
+    "horizon.warm_start": (("horizon.warm_start=extrapolated",), _changes(7e-4)),
     "cost.Q_p": (("cost.Q_p=[[10.0, 0.0], [0.0, 10.0]]",), _q_p),
     "cost.Q_s": (("cost.Q_s=100.0",), _q_s),
     "cost.U_d": (("cost.U_d=0.5",), _u_d),
@@ -395,7 +397,9 @@ EXEMPT = {
     "lauv.source": "a citation",
     "network.*": "the processes' meeting and waiting: tests/test_runtime.py, test_faults.py",
     "security.*": "tests/test_security.py",
-    "links.*": "emulated on the bus, not in the in-process run: tests/test_links.py",
+    "links.*": "emulated links: tests/test_links.py, tests/test_long_runs.py",
+    "horizon.check_warm_start": "a refusal when the scenario loads: tests/test_warmstart.py",
+    "verdict.*": "judges the run afterwards, changes none of it: tests/test_verdict.py",
 }
 COVERED_ELSEWHERE_HERE = {f"lauv.{n}" for n in LAUV} | {"plant.hold_speed"}
 

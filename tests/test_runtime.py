@@ -176,7 +176,16 @@ def test_hostile_packets_are_dropped_counted_and_harmless(tmp_path: Path) -> Non
     try:
         steps = StateSteps(bus)
         members = Membership(bus, keys.prefix("marine"))
-        assert members.wait_for({keys.member("plant", 0)}, 60)
+        assert members.wait_for({keys.member("plant", 0), keys.member("agent", 0)}, 60)
+        # A token can come through another peer before this session has a link of its
+        # own to agent 0, and a put before that link is lost: wait for the route.
+        for key in (keys.admm("marine", 1, 0), keys.cmd("marine", 2)):  # agent 0, plant
+            probe = bus.session.declare_publisher(key)
+            deadline = time.monotonic() + 60
+            while not probe.matching_status:
+                assert time.monotonic() < deadline, f"no route for {key}"
+                time.sleep(0.02)
+            probe.undeclare()
         # Well into the run, so that step 0 is in the past for every receiver.
         assert steps.reached(3, 120), "the run did not get going"
         for _ in range(3):  # each reason is logged once however often it comes

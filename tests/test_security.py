@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -100,6 +101,18 @@ def test_the_router_drops_what_a_process_may_not_publish(secure) -> None:
         ("flotilla/marine/state/1", b"last"),
         ("flotilla/marine/state/1", b"spoofed"),
     ]
+    # Health reports: each process may publish only its own; the observer reads them.
+    observer = _client(port, "observer", creds["observer"])
+    sub_health = observer.declare_subscriber("flotilla/marine/health/**", on)
+    assert until(lambda: probe(agent1, "flotilla/marine/health/agent/1"), 10)
+    agent1.put("flotilla/marine/health/agent/0", b"spoofed report")  # another agent's
+    agent1.put("flotilla/marine/health/agent/1", b"own report")
+    assert until(lambda: came(b"own report"), 10)
+    with lock:
+        reports = [(k, p) for k, p in got if "/health/" in k and p != b"probe"]
+    assert reports == [("flotilla/marine/health/agent/1", b"own report")]
+    sub_health.undeclare()
+    observer.close()
     sub.undeclare()
     spy.undeclare()
     mine.undeclare()
@@ -125,6 +138,39 @@ def launch_matches_the_normal_run(overrides: list[str], steps: int, out: Path) -
 def test_a_secure_run_is_the_normal_run(secure, tmp_path: Path) -> None:
     summary = launch_matches_the_normal_run(secure[1], 30, tmp_path)
     assert summary["fleet"]["fallbacks"] == 0
+
+
+def test_top_watches_a_secure_fleet_as_the_observer(secure, tmp_path: Path) -> None:
+    _, overrides, _, _ = secure
+    sets = [x for o in overrides for x in ("--set", o)]
+    args = ["marine", *sets, "--realtime", "--speed", "10", "--duration", "600"]
+    log = tmp_path / "launch.log"
+    launch = subprocess.Popen(
+        [*CLI, "launch", *args, "--out", str(tmp_path / "run")],
+        stdout=log.open("w"),
+        stderr=subprocess.STDOUT,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while "processes ready" not in log.read_text():
+            assert time.monotonic() < deadline and launch.poll() is None, log.read_text()
+            time.sleep(0.2)
+        top = subprocess.run(
+            [*CLI, "top", *sets, "marine", "--json", "--seconds", "3"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    finally:
+        launch.terminate()
+        launch.wait(30)
+    assert top.returncode == 0, top.stderr
+    last = json.loads(top.stdout.splitlines()[-1])
+    rows = {r["name"]: r for r in last["processes"]}
+    # Every report passed the router's rules, and the observer may read them all.
+    for name in ["plant/0", *(f"agent/{i}" for i in range(6))]:
+        assert rows[name]["up"] and rows[name]["report_age_s"] is not None, rows[name]
+    assert rows["agent/0"]["rates"]["cmd"]["keys"] == 1
 
 
 def test_secure_mode_needs_a_router_and_every_password(tmp_path: Path) -> None:
