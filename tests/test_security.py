@@ -104,13 +104,15 @@ def test_the_router_drops_what_a_process_may_not_publish(secure) -> None:
     # Health reports: each process may publish only its own; the observer reads them.
     observer = _client(port, "observer", creds["observer"])
     sub_health = observer.declare_subscriber("flotilla/marine/health/**", on)
-    assert until(lambda: probe(agent1, "flotilla/marine/health/agent/1"), 10)
+    health = "flotilla/marine/health/agent/1"
+    # A probe of its own payload: the earlier probes are in `got` already.
+    assert until(lambda: agent1.put(health, b"report probe") or came(b"report probe"), 10)
     agent1.put("flotilla/marine/health/agent/0", b"spoofed report")  # another agent's
-    agent1.put("flotilla/marine/health/agent/1", b"own report")
+    agent1.put(health, b"own report")
     assert until(lambda: came(b"own report"), 10)
     with lock:
-        reports = [(k, p) for k, p in got if "/health/" in k and p != b"probe"]
-    assert reports == [("flotilla/marine/health/agent/1", b"own report")]
+        reports = [(k, p) for k, p in got if "/health/" in k and p != b"report probe"]
+    assert reports == [(health, b"own report")]
     sub_health.undeclare()
     observer.close()
     sub.undeclare()
