@@ -198,6 +198,30 @@ MUTATIONS = [
         "c * u_r - s * v_r,",
         ("tests/test_marine.py",),
     ),
+    Mutation(
+        "disagreement-moved-with-ramps",
+        "agents/warmstart.py",
+        "S_DEGREE, E_DEGREE = 1, 0",
+        "S_DEGREE, E_DEGREE = 1, 1",
+        ("tests/test_warmstart.py",),
+    ),
+    Mutation(
+        "fallback-streak-never-grows",
+        "sim/verdict.py",
+        "self._streak + 1, 0)",
+        "self._streak, 0)",
+        ("tests/test_verdict.py::test_fallbacks_in_a_row_count_per_agent_and_reset",),
+    ),
+    Mutation(
+        "holding-vehicles-judged",
+        "sim/verdict.py",
+        "live = ~np.asarray(holding, bool)",
+        "live = np.ones(len(error), bool)",
+        (
+            "tests/test_verdict.py::"
+            "test_a_holding_vehicle_degrades_the_run_and_is_left_out_of_errors_and_spread",
+        ),
+    ),
 ]
 
 
