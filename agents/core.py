@@ -133,8 +133,8 @@ class AgentCore:
         ρ s_i by the one-step fit of s, e by a map that keeps only constants, so that a
         disagreement circulating along a cycle of the graph cannot grow (agents.warmstart)."""
         rho = self.cfg.admm.rho
-        S_next = rho * (self.shift_fit @ S)
-        return {j: S_next + self.shift_e @ (v - rho * S) for j, v in z.items()}
+        rho_s = rho * (self.shift_fit @ S)
+        return {j: rho_s + self.shift_e @ (v - rho * S) for j, v in z.items()}
 
     def with_neighbours(self, mem: Memory, active: set[int]) -> Memory:
         """The memory for the graph minus the neighbours not in `active` (declared dead):

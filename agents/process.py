@@ -179,7 +179,7 @@ def run_agent(
     def rx(key: str, payload: bytes) -> object:
         return receive(decoder, drops, key, payload, 0)
 
-    arrives = _lockstep_fate(agent, emulation) if emulation and not timing.realtime else None
+    arrives = lockstep_arrivals(agent, emulation) if emulation and not timing.realtime else None
 
     def on_admm(key: str, payload: bytes) -> None:
         if msg := receive(decoder, drops, key, payload, current["step"]):
@@ -395,7 +395,7 @@ def _behind(
     return offer
 
 
-def _lockstep_fate(agent: int, emulation: LinkEmulation) -> Callable[[int, int, bytes], bool]:
+def lockstep_arrivals(agent: int, emulation: LinkEmulation) -> Callable[[int, int, bytes], bool]:
     """Lockstep: time does not pass, so each packet's fate is drawn, in arrival order
     per link (one packet a round), as whether it would arrive within the round's budget."""
     rngs: dict[int, random.Random] = {}

@@ -108,10 +108,7 @@ class Basis:
     @cached_property
     def _fit_points(self) -> np.ndarray:
         """Enough points per interval to determine any piecewise polynomial of this degree."""
-        g, _ = np.polynomial.legendre.leggauss(self.degree + 2)
-        b = self.breakpoints
-        lo, hi = b[:-1, None], b[1:, None]
-        return ((lo + hi) / 2 + (hi - lo) / 2 * g[None, :]).ravel()
+        return gauss(self.breakpoints, self.degree + 2)[0]
 
     @cached_property
     def _fit_pinv(self) -> np.ndarray:

@@ -27,6 +27,7 @@ and `e`, have a spectral radius above 1 is refused.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache, cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -51,7 +52,7 @@ class CarriedMap:
     M: np.ndarray
     V: np.ndarray
 
-    @property
+    @cached_property
     def radius(self) -> float:
         """The spectral radius of M, by its two diagonal blocks in the basis of V and an
         orthonormal complement. On V the map is the exact shift of polynomials: C is
@@ -77,8 +78,10 @@ class WarmStart:
     fit: np.ndarray
 
 
+@cache
 def warm_start(h: HorizonConfig) -> WarmStart:
-    """The maps of the scenario's parametrisation and `horizon.warm_start`."""
+    """The maps of the scenario's parametrisation and `horizon.warm_start`; built once
+    per horizon, however many agents of a process and loads of the scenario ask."""
     if h.parametrisation == "collocation":
         n = round(h.T / h.dt) + 1
         V = np.vander(h.dt * np.arange(n), 2, increasing=True)

@@ -263,7 +263,7 @@ class StepLogger:
         return np.einsum("in,in->i", B, np.stack([p.s for p in plans]))
 
     def log_step(
-        self, k: int, states: list[StateMsg], plans: list[CmdMsg], holding: list[bool] | None = None
+        self, k: int, states: list[StateMsg], plans: list[CmdMsg], holding: list[bool]
     ) -> None:
         """Buffer step k's rows; `send` logs them. The run's verdict (sim.verdict) is
         judged here too, and each time it worsens that is an event."""
@@ -291,8 +291,7 @@ class StepLogger:
             if p.fallback:
                 self.event(k, f"agent {p.sender}: solver failed, previous plan re-issued", "WARN")
         fallback = np.array([p.fallback for p in plans])
-        held = np.array(holding if holding is not None else [False] * self.N)
-        for f in self.verdict.update(k * self.dt, np.linalg.norm(e, axis=-1), s, fallback, held):
+        for f in self.verdict.update(k * self.dt, np.linalg.norm(e, axis=-1), s, fallback, holding):
             agents = ", ".join(str(a) for a in f.agents)
             level = "ERROR" if f.status == "diverged" else "WARN"
             self.event(k, f"run {f.status}: {f.rule} (agents {agents})", level)

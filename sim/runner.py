@@ -3,7 +3,6 @@ lockstep, exchanging exactly the messages the networked run exchanges (DESIGN §
 
 from __future__ import annotations
 
-import random
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -13,9 +12,10 @@ from agents.central import CentralCore
 from agents.core import AgentCore, Memory, Plan
 from agents.formation import edges, neighbours, offsets
 from agents.paths import Path, make_path
+from agents.process import lockstep_arrivals
 from net.codec import WIRE_DTYPES, encode
-from net.link import link_seed, lockstep_fate
 from net.messages import AdmmMsg
+from sim.netcfg import link_emulation
 from sim.plant import PlantCore, Samples
 from sim.scenario import Scenario
 
@@ -73,38 +73,30 @@ class RunLog:
         return cat
 
 
-Arrives = Callable[[int, int, int, int, np.ndarray], bool]
+class Links:
+    """The scenario's emulated links, decided as each lockstep agent decides them for the
+    packets it receives (agents.process.lockstep_arrivals): the same packets are lost as
+    in a networked lockstep run."""
 
+    def __init__(self, scn: Scenario) -> None:
+        emulation = link_emulation(scn)
+        self._wire = WIRE_DTYPES[scn.network.encoding]
+        self._arrives = (
+            [lockstep_arrivals(j, emulation) for j in range(scn.vehicles)] if emulation else None
+        )
 
-def exchange(
-    outboxes: list[dict[int, np.ndarray]], arrives: Arrives | None = None, k: int = 0, r: int = 0
-) -> list[dict[int, np.ndarray]]:
-    """Deliver every w_i→j: inbox j gets {i: w_i→j}, unless `arrives(i, j, k, r, w)` says
-    the emulated link lost it."""
-    inboxes: list[dict[int, np.ndarray]] = [{} for _ in outboxes]
-    for i, box in enumerate(outboxes):
-        for j, w in box.items():
-            if arrives is None or arrives(i, j, k, r, w):
-                inboxes[j][i] = w
-    return inboxes
-
-
-def lockstep_links(scn: Scenario) -> Arrives | None:
-    """The scenario's emulated links as the lockstep agents apply them (net.link): the
-    same seeded generator per link and one draw per packet in the same order, so the
-    same packets are lost as in a networked lockstep run."""
-    if not scn.links.active:
-        return None
-    budget = scn.network.realtime_fraction * scn.horizon.dt
-    wire = WIRE_DTYPES[scn.network.encoding]
-    rngs: dict[tuple[int, int], random.Random] = {}
-
-    def arrives(i: int, j: int, k: int, r: int, w: np.ndarray) -> bool:
-        rng = rngs.setdefault((i, j), random.Random(link_seed(scn.links.seed, i, j)))
-        payload = encode(AdmmMsg(k, r, i, j, w), wire)
-        return lockstep_fate(scn.links.link(i, j), rng, payload, budget, k * scn.horizon.dt)
-
-    return arrives
+    def exchange(
+        self, outboxes: list[dict[int, np.ndarray]], k: int, r: int
+    ) -> list[dict[int, np.ndarray]]:
+        """Deliver every w_i→j that its link lets through: inbox j gets {i: w_i→j}."""
+        inboxes: list[dict[int, np.ndarray]] = [{} for _ in outboxes]
+        for i, box in enumerate(outboxes):
+            for j, w in box.items():
+                if self._arrives is None or self._arrives[j](
+                    i, k, encode(AdmmMsg(k, r, i, j, w), self._wire)
+                ):
+                    inboxes[j][i] = w
+        return inboxes
 
 
 def init_rounds(scn: Scenario) -> int:
@@ -134,7 +126,7 @@ def simulate(
     mems: list[Memory] = [c.start(x, scn.run.s_init) for c, x in zip(cores, X, strict=True)]
     steps = round((duration or scn.run.duration) / scn.horizon.dt)
     log = RunLog()
-    arrives = lockstep_links(scn)
+    links = Links(scn)
     for k in range(steps):
         t = k * scn.horizon.dt
         rounds = init_rounds(scn) if k == 0 else 1
@@ -144,7 +136,7 @@ def simulate(
                 if solve_hook:
                     solve_hook(k, i, core)
                 outs.append(core.plan(mems[i], X[i], t, k, advance=k > 0 and r == 0))
-            inboxes = exchange([o.outbox for o in outs], arrives, k, r)
+            inboxes = links.exchange([o.outbox for o in outs], k, r)
             mems = [c.absorb(o.memory, box) for c, o, box in zip(cores, outs, inboxes, strict=True)]
         plans = [o.plan for o in outs]
         X, samples = plant.advance(X, t, plans)

@@ -53,7 +53,6 @@ class Monitor:
     findings: list[Finding] = field(default_factory=list)
     _streak: np.ndarray = field(init=False)
     _judged_from: np.ndarray = field(init=False)  # s: when each vehicle's errors count
-    _holding: set[int] = field(default_factory=set)
 
     def __post_init__(self) -> None:
         self._streak = np.zeros(self.vehicles, int)
@@ -75,7 +74,6 @@ class Monitor:
         verdict worse, in order."""
         c = self.cfg
         live = ~np.asarray(holding, bool)
-        idx = np.flatnonzero(live)
         new: list[Finding] = []
 
         def judge(level: str, rule: str, agents) -> None:
@@ -84,15 +82,15 @@ class Monitor:
                 self.findings.append(f)
                 new.append(f)
 
-        for i in np.flatnonzero(~live):
-            self._judged_from[i] = np.inf
-            if int(i) not in self._holding:
-                self._holding.add(int(i))
-                judge("degraded", f"vehicle {i} holding: its agent is gone", [i])
+        held = np.flatnonzero(~live)
+        if len(held):
+            self._judged_from[held] = np.inf
+            names = ", ".join(str(i) for i in held)
+            judge("degraded", f"vehicle {names} holding: its agent is gone", held)
         back = live & np.isinf(self._judged_from)
         self._judged_from[back] = t + c.settle
-        bad = [i for i in idx if not (np.isfinite(error[i]) and np.isfinite(s[i]))]
-        if bad:
+        bad = np.flatnonzero(live & ~(np.isfinite(error) & np.isfinite(s)))
+        if len(bad):
             judge("diverged", "non-finite state or path parameter", bad)
             return new
         self._streak = np.where(live & np.asarray(fallback, bool), self._streak + 1, 0)
@@ -104,10 +102,10 @@ class Monitor:
             if len(over):
                 judge(level, f"{limit} solver fallbacks in a row", over)
                 break
-        idx = np.flatnonzero(live & (t >= self._judged_from))
-        if len(idx) == 0:
+        judged = np.flatnonzero(t >= self._judged_from)  # never while holding: inf
+        if len(judged) == 0:
             return new
-        e, sl = error[idx], s[idx]
+        e, sl = error[judged], s[judged]
         spread = float(sl.max() - sl.min())
         for level, e_max, s_max in (
             ("diverged", c.diverged_path_error, c.diverged_spread),
@@ -117,13 +115,13 @@ class Monitor:
                 judge(
                     level,
                     f"path error {e.max():.3g} m > {e_max:g} m after {c.settle:g} s",
-                    idx[e > e_max],
+                    judged[e > e_max],
                 )
             if spread > s_max:
                 judge(
                     level,
                     f"s-spread {spread:.3g} m > {s_max:g} m after {c.settle:g} s",
-                    [idx[np.argmin(sl)], idx[np.argmax(sl)]],
+                    [judged[np.argmin(sl)], judged[np.argmax(sl)]],
                 )
         return new
 

@@ -6,7 +6,6 @@ import json
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +18,7 @@ from sim.inprocess import run_shells
 from sim.netcfg import router_config
 from sim.scenario import load
 from tests.test_runtime import free_port_base, until
+from tests.test_top import run_top
 
 CLI = [sys.executable, "-m", "sim.cli"]
 
@@ -153,16 +153,11 @@ def test_top_watches_a_secure_fleet_as_the_observer(secure, tmp_path: Path) -> N
         stderr=subprocess.STDOUT,
     )
     try:
-        deadline = time.monotonic() + 120
-        while "processes ready" not in log.read_text():
-            assert time.monotonic() < deadline and launch.poll() is None, log.read_text()
-            time.sleep(0.2)
-        top = subprocess.run(
-            [*CLI, "top", *sets, "marine", "--json", "--seconds", "3"],
-            capture_output=True,
-            text=True,
-            timeout=60,
+        ready = until(
+            lambda: "processes ready" in log.read_text() or launch.poll() is not None, 120, 0.2
         )
+        assert ready and launch.poll() is None, log.read_text()
+        top = run_top(*sets, "marine", seconds=3)
     finally:
         launch.terminate()
         launch.wait(30)

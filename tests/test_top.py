@@ -55,6 +55,12 @@ class TopReader:
         self.proc.wait()
 
 
+def run_top(*args: str, seconds: float) -> subprocess.CompletedProcess:
+    """`flotilla top ... --json --seconds S`, its output captured."""
+    cmd = [*CLI, "top", *args, "--json", "--seconds", str(seconds)]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+
+
 def rows(obj: dict) -> dict[str, dict]:
     return {r["name"]: r for r in obj["processes"]}
 
@@ -79,12 +85,7 @@ def test_top_shows_every_process_of_a_launched_fleet_at_its_step_rate(tmp_path: 
             watch.until(reporting, timeout=90)
         finally:
             watch.stop()
-        done = subprocess.run(
-            [*CLI, "top", "marine", "--set", f"network.port={port}", "--json", "--seconds", "5"],
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
+        done = run_top("marine", "--set", f"network.port={port}", seconds=5)
     finally:
         launch.terminate()
         launch.wait(30)
