@@ -14,24 +14,23 @@ from __future__ import annotations
 
 import logging
 import time
-from contextlib import AbstractContextManager, ExitStack, nullcontext
+from contextlib import ExitStack
 from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
 
 from agents.inbox import Inbox
+from agents.node_options import ControllerNode, NodeOptions
 from agents.nsb import NsbCore, NsbStep
-from agents.process import AgentTiming, plan_to_msg
+from agents.process import plan_to_msg
 from net import keys
-from net.bus import Bus
 from net.codec import Decoder, encode, receive
 from net.drops import DropCounter
 from net.health import Health
-from net.hello import Hello, announce, check
+from net.hello import announce, check
 from net.membership import Membership
 from net.messages import MetricsMsg
-from net.node import Node
 
 log = logging.getLogger("flotilla.nsb")
 
@@ -60,29 +59,17 @@ class NsbPorts:
         )
 
 
-class NsbNode(Node):
+class NsbNode(ControllerNode):
     """The NSB controller on the bus. Entering opens its `NsbPorts` (and its reporter's
     thread), leaving closes them, however the run ended; `run` goes from the first
     states to the plant's last step."""
 
-    def __init__(
-        self,
-        core: NsbCore,
-        bus: Bus,
-        fleet: str,
-        steps: int,
-        s_init: float,
-        n_x: int,
-        timing: AgentTiming,
-        gate: AbstractContextManager | None = None,
-        hello: Hello | None = None,
-    ) -> None:
-        self.core, self.bus, self.fleet, self.steps = core, bus, fleet, steps
-        self.s_init, self.timing, self.hello = s_init, timing, hello
-        self.gate = gate or nullcontext()
+    def __init__(self, core: NsbCore, options: NodeOptions) -> None:
+        super().__init__(options)
+        self.core = core
         self.N = len(core.offsets)
-        self.ports = NsbPorts.of(fleet, self.N)
-        self.decoder = Decoder(core.offsets.shape[1], core.basis.n, n_x)
+        self.ports = NsbPorts.of(self.fleet, self.N)
+        self.decoder = Decoder(core.offsets.shape[1], core.basis.n, options.n_x)
         self.drops = DropCounter(log)
         self.inboxes = [Inbox() for _ in range(self.N)]
         self.step = 0  # the step under way, against which states are stale
@@ -194,17 +181,7 @@ class NsbNode(Node):
         self._metrics = [None] * self.N
 
 
-def run_nsb(
-    core: NsbCore,
-    bus: Bus,
-    fleet: str,
-    steps: int,
-    s_init: float,
-    n_x: int,
-    timing: AgentTiming,
-    gate: AbstractContextManager | None = None,
-    hello: Hello | None = None,
-) -> int:
+def run_nsb(core: NsbCore, options: NodeOptions) -> int:
     """Run `NsbNode` until the plant's last step; returns the exit status."""
-    with NsbNode(core, bus, fleet, steps, s_init, n_x, timing, gate, hello) as node:
+    with NsbNode(core, options) as node:
         return node.run()

@@ -15,7 +15,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from contextlib import AbstractContextManager, ExitStack, nullcontext
+from contextlib import ExitStack
 from dataclasses import dataclass
 from functools import partial
 
@@ -28,6 +28,7 @@ from agents.faults import Liar
 from agents.flat import Frame
 from agents.formation import edges, neighbours, offsets
 from agents.inbox import Inbox
+from agents.node_options import ControllerNode, NodeOptions
 from agents.paths import make_path
 from agents.plausibility import describe, isolation
 from agents.published import PublishedPlans
@@ -35,17 +36,16 @@ from agents.roster import Change, Roster, release_the_dead, warn_if_split
 from agents.separation import slots
 from net import keys
 from net.barrier import NeighbourBarrier
-from net.bus import Bus, Callback
+from net.bus import Callback
 from net.codec import WIRE_DTYPES, Decoder, encode, receive
 from net.drops import DropCounter
 from net.health import Health
-from net.hello import Hello, announce, check
+from net.hello import announce, check
 from net.link import LinkEmulator
 from net.membership import Membership
 from net.messages import AdmmMsg, CmdMsg, MetricsMsg, StateMsg
 from net.mission import MissionMsg
 from net.mission import decode as decode_mission
-from net.node import Node
 from net.rejected import Rejected
 
 log = logging.getLogger("flotilla.agent")
@@ -73,19 +73,6 @@ def plan_to_msg(
 
 def msg_to_plan(msg: CmdMsg) -> Plan:
     return Plan(msg.step, msg.t0, msg.y.T.copy(), msg.s, Frame.from_wire(msg.frame), msg.fallback)
-
-
-@dataclass(frozen=True)
-class AgentTiming:
-    """How long the shell waits, by mode: lockstep waits (long) for every packet;
-    real time waits a fraction of the (scaled) step and acts on the newest state."""
-
-    realtime: bool
-    barrier_timeout: float  # s of wall clock per ADMM round
-    startup_timeout: float  # s to wait for the plant and the neighbours
-    time_scale: float = 1.0  # wall seconds per simulated second (real time)
-    plant_timeout: float = 0.0  # s to wait for a plant that went away (real time; 0: none)
-    silent_rounds: int = 20  # missed rounds in a row after which a neighbour is dead
 
 
 def make_core(cfg: ControllerConfig, agent: int) -> AgentCore:
@@ -127,7 +114,7 @@ class AgentPorts:
         )
 
 
-class AgentNode(Node):
+class AgentNode(ControllerNode):
     """One agent on the bus. Entering opens its `AgentPorts` (and its reporter's
     thread, its emulated links' timer), leaving closes all of them, however the run
     ended; `run` goes from the first state to the plant's last step."""
@@ -135,44 +122,33 @@ class AgentNode(Node):
     def __init__(
         self,
         core: AgentCore,
-        bus: Bus,
-        fleet: str,
-        steps: int,
-        s_init: float,
-        n_x: int,
-        timing: AgentTiming,
-        gate: AbstractContextManager | None = None,
+        options: NodeOptions,
         emulation: LinkEmulation | None = None,
         encoding: str = "f64",
-        hello: Hello | None = None,
         liar: Liar | None = None,
         starting: dict[int, Plan] | None = None,
     ) -> None:
-        """`gate` is held while the core computes: agents sharing one process (and one
-        interpreter lock) take turns, so each one's solve time is its own. `encoding`
-        is how the ADMM packets' floats travel (network.encoding). With `hello` the
-        agent announces itself and checks the fleet before its rounds (net.hello):
-        before it declares anything else, and again once the plant and its neighbours
-        are up. A `liar` makes it send wrong values (agents.faults). With `[safety]`
-        it plans against every vehicle's last command, from `starting` (every vehicle
-        held at its initial pose) on (agents.published)."""
-        self.hello, self.liar = hello, liar
-        self.core, self.bus, self.fleet, self.steps = core, bus, fleet, steps
-        self.s_init, self.timing, self.emulation = s_init, timing, emulation
-        self.gate = gate or nullcontext()
+        """`encoding` is how the ADMM packets' floats travel (network.encoding). A
+        `liar` makes it send wrong values (agents.faults). With `[safety]` it plans
+        against every vehicle's last command, from `starting` (every vehicle held at its
+        initial pose) on (agents.published)."""
+        super().__init__(options)
+        self.core, self.liar, self.emulation = core, liar, emulation
         self.wire = WIRE_DTYPES[encoding]
         self.agent, self.nbrs = core.agent, core.neighbours
-        self.ports = AgentPorts.of(fleet, self.agent, self.nbrs)
+        self.ports = AgentPorts.of(self.fleet, self.agent, self.nbrs)
         # n: entries of s_i, so of every ADMM packet
-        self.decoder = Decoder(core.cfg.n_q, core.problem.layout.n, n_x)
+        self.decoder = Decoder(core.cfg.n_q, core.problem.layout.n, options.n_x)
         self.drops = DropCounter(logging.getLogger(f"flotilla.agent.{self.agent}"))
         self.barrier: NeighbourBarrier[np.ndarray] = NeighbourBarrier(
-            self.nbrs, timing.barrier_timeout, self.drops
+            self.nbrs, self.timing.barrier_timeout, self.drops
         )
         self.inbox = Inbox()
         self.step = 0  # the step under way, against which packets are stale
         self._arrives = (
-            lockstep_arrivals(self.agent, emulation) if emulation and not timing.realtime else None
+            lockstep_arrivals(self.agent, emulation)
+            if emulation and not self.timing.realtime
+            else None
         )
         self._isolated: frozenset[int] = frozenset()  # neighbours isolated for lying
         self._latest: bytes | None = None  # the last command as sent
@@ -519,35 +495,14 @@ class _Spent:
 
 def run_agent(
     core: AgentCore,
-    bus: Bus,
-    fleet: str,
-    steps: int,
-    s_init: float,
-    n_x: int,
-    timing: AgentTiming,
-    gate: AbstractContextManager | None = None,
+    options: NodeOptions,
     emulation: LinkEmulation | None = None,
     encoding: str = "f64",
-    hello: Hello | None = None,
     liar: Liar | None = None,
     starting: dict[int, Plan] | None = None,
 ) -> int:
     """Run `AgentNode` until the plant's last step; returns the exit status."""
-    with AgentNode(
-        core,
-        bus,
-        fleet,
-        steps,
-        s_init,
-        n_x,
-        timing,
-        gate,
-        emulation,
-        encoding,
-        hello,
-        liar,
-        starting,
-    ) as node:
+    with AgentNode(core, options, emulation, encoding, liar, starting) as node:
         return node.run()
 
 

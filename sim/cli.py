@@ -499,7 +499,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
 def cmd_nsb(args: argparse.Namespace) -> int:
     from agents.nsb_process import ROLE, run_nsb
     from sim.fleet.handshake import hello
-    from sim.fleet.netcfg import agent_timing
+    from sim.fleet.netcfg import agent_timing, node_options
     from sim.fleet.nsb import make_nsb
 
     scn = load(args.scenario, args.overrides)
@@ -520,11 +520,8 @@ def cmd_nsb(args: argparse.Namespace) -> int:
     _logging()
     bus = _bus(scn, 1, args)
     try:
-        core = make_nsb(scn)
-        timing = agent_timing(scn, realtime, speed)
-        return run_nsb(
-            core, bus, scn.run.fleet, steps, scn.run.s_init, scn.state_size, timing, hello=me
-        )
+        options = node_options(scn, bus, steps, agent_timing(scn, realtime, speed), hello=me)
+        return run_nsb(make_nsb(scn), options)
     finally:
         bus.close()
 

@@ -9,7 +9,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from agents.process import AgentNode, AgentTiming
+from agents.node_options import AgentTiming, NodeOptions
+from agents.process import AgentNode
 from net import keys
 from net.bus import AliveCallback, Callback, MemoryBus, MemoryHub, QueryHandler
 from net.codec import encode
@@ -81,7 +82,7 @@ def _agent(bus: Counting) -> AgentNode:
         with_neighbours=lambda mem, active: mem,
     )
     timing = AgentTiming(realtime=False, barrier_timeout=1.0, startup_timeout=0.2)
-    return AgentNode(core, bus, "marine", 10, 0.0, 6, timing)  # type: ignore[arg-type]
+    return AgentNode(core, NodeOptions(bus, "marine", 10, 0.0, 6, timing))  # type: ignore[arg-type]
 
 
 def test_an_agent_whose_peers_never_come_leaves_nothing_behind() -> None:

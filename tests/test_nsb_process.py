@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.node_options import NodeOptions
 from agents.nsb_process import NsbNode
 from agents.roster import Roster, release_the_dead
 from net import keys
@@ -106,9 +107,10 @@ def test_every_vehicle_holds_when_the_nsb_process_is_gone() -> None:
 def test_the_nsb_process_counts_bad_states_and_goes_on() -> None:
     scn = load("marine", [NSB])
     hub = MemoryHub()
-    node = NsbNode(
-        make_nsb(scn), MemoryBus(hub), "marine", 5, 0.0, scn.state_size, agent_timing(scn, False)
+    options = NodeOptions(
+        MemoryBus(hub), "marine", 5, 0.0, scn.state_size, agent_timing(scn, False)
     )
+    node = NsbNode(make_nsb(scn), options)
     x = np.zeros(scn.state_size)
     node._on_state(keys.state("marine", 0), b"\x93not msgpack")
     node._on_state(keys.state("marine", 7), encode(StateMsg(0, 0.0, 7, x)))  # no vehicle 7

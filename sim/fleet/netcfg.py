@@ -9,7 +9,8 @@ from pathlib import Path
 from agents.core import AgentCore
 from agents.emulation import LinkEmulation
 from agents.faults import liars
-from agents.process import AgentTiming, run_agent
+from agents.node_options import AgentTiming, NodeOptions
+from agents.process import run_agent
 from net.bus import Bus
 from net.hello import Hello
 from net.security import NSB_USER, agent_user, fleet_acl, read_credentials
@@ -107,6 +108,21 @@ def link_emulation(scn: Scenario) -> LinkEmulation | None:
     return LinkEmulation(scn.links.link, scn.links.seed, budget, scn.horizon.dt)
 
 
+def node_options(
+    scn: Scenario,
+    bus: Bus,
+    steps: int,
+    timing: AgentTiming,
+    gate: AbstractContextManager | None = None,
+    hello: Hello | None = None,
+) -> NodeOptions:
+    """What a controller node of the scenario runs with (agents.node_options): the one
+    way the agents and the NSB nodes, as processes and in process, are given it."""
+    return NodeOptions(
+        bus, scn.run.fleet, steps, scn.run.s_init, scn.state_size, timing, gate, hello
+    )
+
+
 def run_scenario_agent(
     scn: Scenario,
     core: AgentCore,
@@ -121,16 +137,9 @@ def run_scenario_agent(
     (the process with its `hello`, net.hello)."""
     return run_agent(
         core,
-        bus,
-        scn.run.fleet,
-        steps,
-        scn.run.s_init,
-        scn.state_size,
-        timing,
-        gate,
+        node_options(scn, bus, steps, timing, gate, hello),
         link_emulation(scn),
         encoding=scn.network.encoding,
-        hello=hello,
         liar=liars(scn.faults, scn.admm.rho).get(core.agent),
         starting=starting_plans(scn),
     )
