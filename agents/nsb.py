@@ -17,17 +17,20 @@ formation never moves the barycenter. Each vehicle's autopilot flies v_i through
 vehicle module's `follow` (agents.vehicles).
 
 `NsbCore.step` is a pure function of (memory, states, t, k) → (memory', plans), called
-by the in-process runner and by the NSB process over the bus alike. In the distributed
-variant (`estimate = "neighbours"`) vehicle i replaces b by its own estimate from its
-neighbours, b̂_i = mean over j ∈ {i} ∪ N_i of (q_j − R_p(s_i) Δp_j), the formation term
-by the relative errors to its neighbours, and integrates its own s_i with a consensus
-step toward its neighbourhood's average (`consensus_step`), stable at any ΔT.
+by the in-process runner and by the central NSB process over the bus alike. In the
+distributed variant (`estimate = "neighbours"`) vehicle i replaces b by its own estimate
+from its neighbours, b̂_i = mean over j ∈ {i} ∪ N_i of (q_j − R_p(s_i) Δp_j), the
+formation term by the relative errors to its neighbours, and integrates its own s_i with
+a consensus step toward its neighbourhood's average (`consensus_step`), stable at any
+ΔT. Its vehicle step, `NsbCore.local_step`, is the same pure function for one vehicle
+and what its neighbours told it (`NsbPeer`): `step` runs it for every vehicle, and each
+vehicle's own process runs it over the bus (agents.nsb_process.NsbAgentNode).
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,12 +61,20 @@ class NsbConfig:
     # min(1, k_c ΔT) of the way to the neighbourhood's average (consensus_step)
     k_consensus: float = 0.5
     speed_max: float = 0.0  # m/s, 0: none
-    estimate: str = "central"  # central: one process sees every position; neighbours
+    # central: one process sees every position (`flotilla nsb`); neighbours: each
+    # vehicle's agent (`flotilla agent`) estimates the barycenter from its neighbours'
+    estimate: str = "central"
     source: str = (
         "Matouš et al., field tests of NSB with LOS guidance on LAUVs (pynsb defaults: "
         "lookahead 15 m, along-track gain 0.2, 1 m/s); Antonelli, Arrichiello, Chiaverini "
         "(2006, 2008) for the NSB composition; Breivik, Fossen (2004) for the LOS law."
     )
+
+    @property
+    def nsb_process(self) -> bool:
+        """Whether the one NSB process commands every vehicle; else each vehicle's
+        agent commands its own, with the MPC or with the distributed variant of this law."""
+        return self.kind == "nsb" and self.estimate == "central"
 
 
 def check(cfg: NsbConfig) -> list[tuple[str, str]]:
@@ -91,6 +102,29 @@ class NsbStep:
     plans: list[Plan]
     velocities: np.ndarray  # (N, n_q) the references
     compute_ms: float  # CPU time of the whole step (all vehicles)
+    # (N,) each vehicle's share: the whole step's for every vehicle where one law
+    # computes them all (central), each vehicle's own local step where each has its own
+    vehicle_ms: np.ndarray
+
+
+@dataclass(frozen=True)
+class NsbPeer:
+    """What vehicle j tells each neighbour at the start of a step, in the distributed
+    variant (net.messages.EstimateMsg): its controlled point, measured, and its own path
+    parameter s_j, its estimate of the fleet's."""
+
+    q: np.ndarray  # (n_q,)
+    s: float
+
+
+@dataclass(frozen=True)
+class NsbLocalStep:
+    """One vehicle's step of the distributed variant."""
+
+    plan: Plan
+    s: float  # s_i at the next step
+    velocity: np.ndarray  # (n_q,) the reference
+    compute_ms: float  # CPU time of this vehicle's step
 
 
 def consensus_step(neighbours: Sequence[Sequence[int]], fraction: float) -> np.ndarray:
@@ -152,55 +186,87 @@ class NsbCore:
         s_dot = max(self.U_d * self.cfg.lookahead / norm + self.cfg.k_along * e[0], 0.0)
         return v_b, s_dot, R
 
-    def _slot_rate(self, s: float, s_dot: float) -> np.ndarray:
-        """d/dt R_p(s) Δp_i at ṡ: (N, n_q)."""
+    def _slot_rate(self, s: float, s_dot: float, offsets: np.ndarray) -> np.ndarray:
+        """d/dt R_p(s) Δp at ṡ for the slots `offsets` (M, n_q): (M, n_q)."""
         h = 1e-3
         R = self.path.rotation(np.array([s - h, s + h]))
-        return (R[1] - R[0]) @ self.offsets.T / (2 * h) * s_dot
+        return ((R[1] - R[0]) @ offsets.T / (2 * h) * s_dot).T
 
-    def velocities(self, memory: NsbMemory, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The velocity references (N, n_q) and each vehicle's ṡ (N,)."""
-        if self.cfg.estimate == "central":
-            s = float(memory.s[0])
-            b = q.mean(axis=0)
-            v_b, s_dot, R = self._los(b, s)
-            sigma_d = self.offsets @ R.T
-            v_f = self._slot_rate(s, s_dot).T + self.cfg.k_formation * (sigma_d - (q - b))
-            v = v_b[None, :] + v_f - v_f.mean(axis=0)
-            s_dots = np.full(len(q), s_dot)
-        else:
-            v = np.zeros_like(q)
-            s_dots = np.zeros(len(q))
-            for i, nb in enumerate(self.neighbours):
-                s = float(memory.s[i])
-                R = self.path.rotation(np.array([s]))[0]
-                group = [i, *nb]
-                b = np.mean([q[j] - R @ self.offsets[j] for j in group], axis=0)
-                v_b, s_dot, R = self._los(b, s)
-                rate = self._slot_rate(s, s_dot).T
-                # Toward the slot relative to each neighbour, q_j + R_p (Δp_i − Δp_j).
-                v_f = rate[i] + self.cfg.k_formation * np.mean(
-                    [(q[j] - q[i]) - R @ (self.offsets[j] - self.offsets[i]) for j in nb], axis=0
-                )
-                v[i] = v_b + v_f
-                s_dots[i] = s_dot
-        if self.cfg.speed_max > 0:
-            speed = np.linalg.norm(v, axis=1, keepdims=True)
-            v = v * np.minimum(1.0, self.cfg.speed_max / np.maximum(speed, 1e-12))
-        return v, s_dots
+    def _cap(self, v: np.ndarray) -> np.ndarray:
+        """Each velocity (..., n_q) no faster than `speed_max`, where that is set."""
+        if self.cfg.speed_max <= 0:
+            return v
+        speed = np.linalg.norm(v, axis=-1, keepdims=True)
+        return v * np.minimum(1.0, self.cfg.speed_max / np.maximum(speed, 1e-12))
+
+    def velocities(self, memory: NsbMemory, q: np.ndarray) -> tuple[np.ndarray, float]:
+        """The central law: the velocity references (N, n_q) and the one ṡ."""
+        s = float(memory.s[0])
+        b = q.mean(axis=0)
+        v_b, s_dot, R = self._los(b, s)
+        sigma_d = self.offsets @ R.T
+        v_f = self._slot_rate(s, s_dot, self.offsets) + self.cfg.k_formation * (sigma_d - (q - b))
+        return self._cap(v_b[None, :] + v_f - v_f.mean(axis=0)), s_dot
+
+    def point(self, x: np.ndarray) -> np.ndarray:
+        """One vehicle's controlled point (n_q,) from its measured state, as its own
+        process reads it in the distributed variant."""
+        return self.position(self.model, x[None, :])[0]
+
+    def local_step(
+        self, i: int, own: NsbPeer, x: np.ndarray, heard: Mapping[int, NsbPeer], t: float, k: int
+    ) -> NsbLocalStep:
+        """Vehicle i's step of the distributed variant from its own state x, its point
+        and s (`own`) and what the neighbours in `heard` told it of the same step: the
+        barycenter estimated over {i} ∪ heard, b̂_i = mean of (q_j − R_p(s_i) Δp_j),
+        the formation relative to each neighbour heard, and s_i moved by the LOS ṡ_i and
+        its row of the consensus step (`consensus_step`) over the neighbours heard (one
+        not heard keeps its weight on s_i). The in-process run and the vehicle's process
+        over the bus both call this, with the same values, in the graph's order."""
+        c0 = time.thread_time()
+        nb = [j for j in self.neighbours[i] if j in heard]
+        q = {i: own.q, **{j: heard[j].q for j in nb}}
+        s = own.s
+        R = self.path.rotation(np.array([s]))[0]
+        b = np.mean([q[j] - R @ self.offsets[j] for j in [i, *nb]], axis=0)
+        v_b, s_dot, R = self._los(b, s)
+        v_f = self._slot_rate(s, s_dot, self.offsets[i : i + 1])[0]
+        if nb:
+            # Toward the slot relative to each neighbour, q_j + R_p (Δp_i − Δp_j).
+            v_f = v_f + self.cfg.k_formation * np.mean(
+                [(q[j] - own.q) - R @ (self.offsets[j] - self.offsets[i]) for j in nb], axis=0
+            )
+        v = self._cap(v_b + v_f)
+        Y, frame = self.follow(self.basis, self.model, x, own.q, v)
+        plan = Plan(k, t, Y, s + s_dot * self.basis.greville, frame)
+        mixed = s + sum(self.mixing[i, j] * (heard[j].s - s) for j in nb)
+        ms = (time.thread_time() - c0) * 1e3
+        return NsbLocalStep(plan, float(mixed + s_dot * self.dt), v, ms)
 
     def step(self, memory: NsbMemory, X: np.ndarray, t: float, k: int) -> NsbStep:
         """One control step from the measured states X (N, n_x), as the vehicles report
-        them."""
+        them: the central law, or every vehicle's `local_step` with all its neighbours."""
+        if self.cfg.estimate != "central":
+            peers = [NsbPeer(self.point(x), float(s)) for x, s in zip(X, memory.s, strict=True)]
+            local = [
+                self.local_step(i, peers[i], X[i], {j: peers[j] for j in nb}, t, k)
+                for i, nb in enumerate(self.neighbours)
+            ]
+            ms = np.array([o.compute_ms for o in local])
+            return NsbStep(
+                NsbMemory(np.array([o.s for o in local])),
+                [o.plan for o in local],
+                np.stack([o.velocity for o in local]),
+                float(ms.sum()),
+                ms,
+            )
         c0 = time.thread_time()
         q = self.position(self.model, X)
-        v, s_dots = self.velocities(memory, q)
-        plans = []
+        v, s_dot = self.velocities(memory, q)
         g = self.basis.greville
+        plans = []
         for i in range(len(q)):
             Y, frame = self.follow(self.basis, self.model, X[i], q[i], v[i])
-            S = memory.s[i] + s_dots[i] * g
-            plans.append(Plan(k, t, Y, S, frame))
+            plans.append(Plan(k, t, Y, memory.s[i] + s_dot * g, frame))
         ms = (time.thread_time() - c0) * 1e3
-        s = memory.s if self.cfg.estimate == "central" else self.mixing @ memory.s
-        return NsbStep(NsbMemory(s + s_dots * self.dt), plans, v, ms)
+        return NsbStep(NsbMemory(memory.s + s_dot * self.dt), plans, v, ms, np.full(len(q), ms))

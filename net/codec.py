@@ -20,6 +20,7 @@ from net.messages import (
     SCHEMA_VERSION,
     AdmmMsg,
     CmdMsg,
+    EstimateMsg,
     Message,
     MetricsMsg,
     StateMsg,
@@ -86,6 +87,18 @@ _ADMM = _Schema(
     ),
     ("sender", "receiver"),
 )
+_ESTIMATE = _Schema(
+    EstimateMsg,
+    "estimate",
+    (
+        _Field("step", "k", int),
+        _Field("sender", "i", int),
+        _Field("receiver", "j", int),
+        _Field("q", "q", _ARRAY),
+        _Field("s", "s", float),
+    ),
+    ("sender", "receiver"),
+)
 _METRICS = _Schema(
     MetricsMsg,
     "metrics",
@@ -130,11 +143,12 @@ _STATUS = _Schema(
     (_Field("step", "k", int), _Field("vehicle", "i", int), _Field("holding", "h", bool)),
     ("vehicle",),
 )
-_BY_CLASS = {s.cls: s for s in (_STATE, _ADMM, _CMD, _METRICS, _STATUS)}
+_BY_CLASS = {s.cls: s for s in (_STATE, _ADMM, _ESTIMATE, _CMD, _METRICS, _STATUS)}
 # The last plan an agent hands to a neighbour that rejoins is the command it sent.
 _BY_KIND = {
     keys.Kind.STATE: _STATE,
     keys.Kind.ADMM: _ADMM,
+    keys.Kind.ESTIMATE: _ESTIMATE,
     keys.Kind.CMD: _CMD,
     keys.Kind.METRICS: _METRICS,
     keys.Kind.SPLINE: _CMD,
@@ -188,7 +202,14 @@ class Decoder:
         if min(n_q, n, n_x) < 1:
             raise ValueError("n_q, n and n_x must be positive")
         self.n = n
-        self._shapes = {"x": (n_x,), "w": (n,), "y": (n_q, n), "s": (n,), "frame": (n_q + 1,)}
+        self._shapes = {
+            "x": (n_x,),
+            "w": (n,),
+            "q": (n_q,),
+            "y": (n_q, n),
+            "s": (n,),
+            "frame": (n_q + 1,),
+        }
         self._by_size = {float(d.itemsize): d for d in WIRE_DTYPES.values()}
         biggest_array = _WIRE_DTYPE.itemsize * max(n_q * n, n_x)
         self.max_packet = _HEADER_ALLOWANCE + _WIRE_DTYPE.itemsize * max(n_q * n + n + n_q + 1, n_x)

@@ -32,6 +32,7 @@ class Kind(StrEnum):
     HEALTH = "health"  # a role's process i, once a second: its own account, for `flotilla top`
     HELLO = "hello"  # a role's process i's queryable: who it is and what it runs (net.hello)
     MISSION = "mission"  # `flotilla mission` → every process: a formation change, ahead
+    ESTIMATE = "estimate"  # agent i → agent j, the distributed NSB: i's point and s_i
 
 
 # How many ids follow the kind chunk in a key.
@@ -46,6 +47,7 @@ _ARITY = {
     Kind.HEALTH: 1,
     Kind.HELLO: 1,
     Kind.MISSION: 0,
+    Kind.ESTIMATE: 2,
 }
 
 
@@ -96,6 +98,16 @@ def admm(fleet: str, i: int, j: int) -> str:
 def admm_inbox(fleet: str, j: int) -> str:
     """Everything any agent sends to agent j."""
     return f"{prefix(fleet)}/{Kind.ADMM}/*/{_id(j)}"
+
+
+def estimate(fleet: str, i: int, j: int) -> str:
+    """What agent i tells neighbour j each step in the distributed NSB variant."""
+    return f"{prefix(fleet)}/{Kind.ESTIMATE}/{_id(i)}/{_id(j)}"
+
+
+def estimate_inbox(fleet: str, j: int) -> str:
+    """Everything any agent tells agent j in the distributed NSB variant."""
+    return f"{prefix(fleet)}/{Kind.ESTIMATE}/*/{_id(j)}"
 
 
 def cmd(fleet: str, i: int) -> str:

@@ -35,6 +35,19 @@ class AdmmMsg:
 
 
 @dataclass(frozen=True, eq=False)
+class EstimateMsg:
+    """What agent `sender` tells neighbour `receiver` at the start of `step` in the
+    distributed NSB variant (agents.nsb): its controlled point, measured, and its own
+    path parameter, from which the receiver estimates the barycenter and moves its s."""
+
+    step: int
+    sender: int
+    receiver: int
+    q: np.ndarray  # (n_q,)
+    s: float
+
+
+@dataclass(frozen=True, eq=False)
 class MetricsMsg:
     """One step's cost of being agent `sender`, for the plant and the logger. It rides on
     the agent's next command; the last step's goes out alone, on `metrics/<i>`."""
@@ -89,4 +102,4 @@ class StatusMsg:
     holding: bool
 
 
-Message = StateMsg | AdmmMsg | CmdMsg | MetricsMsg | StatusMsg
+Message = StateMsg | AdmmMsg | EstimateMsg | CmdMsg | MetricsMsg | StatusMsg

@@ -1,8 +1,9 @@
 """Secure mode: who may connect (Zenoh user/password) and what each may do (the router's
 access control), for one fleet.
 
-Each process authenticates with its role's name: `plant`, `agent-<i>`, `nsb` (the
-central NSB controller, where it replaces the agents), `observer`
+Each process authenticates with its role's name: `plant`, `agent-<i>` (vehicle i's
+controller, the MPC or the distributed NSB variant), `nsb` (the central NSB
+controller, where it replaces the agents), `observer`
 (logger, launcher, tools that only watch), or `operator` (`flotilla mission`, the one
 user that may change a running fleet's mission). The router lets each one publish only its
 own keys and subscribe only to what it reads; everything else is denied, so a process
@@ -155,6 +156,7 @@ def fleet_acl(fleet: str, agents: int) -> dict:
                 PUBLISH,
                 [
                     f"{p}/admm/{i}/*",
+                    f"{p}/estimate/{i}/*",
                     f"{p}/cmd/{i}",
                     f"{p}/metrics/{i}",
                     f"{p}/alive/agent/{i}",
@@ -162,12 +164,15 @@ def fleet_acl(fleet: str, agents: int) -> dict:
                 ],
             ),
             # Every command: the separation plans against every vehicle's last plan.
+            # What is addressed to it only, of the ADMM and of the distributed NSB's
+            # estimates (agents.nsb_process.NsbAgentNode).
             _rule(
                 f"{u}-read",
                 READ,
                 [
                     f"{p}/state/{i}",
                     f"{p}/admm/*/{i}",
+                    f"{p}/estimate/*/{i}",
                     f"{p}/cmd/*",
                     f"{p}/alive/**",
                     f"{p}/mission",

@@ -138,7 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
         "agent",
         help="one agent's controller as its own process, over Zenoh",
         description="Run agent I: subscribe to its state and its neighbours' packets, solve "
-        "its local problem every step, publish its command and ADMM packets.",
+        "its local problem every step, publish its command and ADMM packets. With "
+        "controller.kind = nsb and controller.estimate = neighbours it runs vehicle I's "
+        "NSB/LOS law instead, from its neighbours' points and path parameters.",
     )
     _scenario_args(p)
     p.add_argument("--id", type=int, required=True, help="the agent's index, 0 .. N-1")
@@ -466,19 +468,19 @@ def _bus(scn, own: int | None, args: argparse.Namespace):
     except ValueError as e:
         raise ScenarioError(f"network: {e}") from None
     settings = preflight.Settings.of(scn, args.listen, args.connect)
-    return preflight.open_bus(cfg, settings, preflight.owner(own, scn.control.kind == "nsb"))
+    return preflight.open_bus(cfg, settings, preflight.owner(own, scn.control.nsb_process))
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
     from agents.process import make_core
     from sim.fleet.handshake import hello
-    from sim.fleet.netcfg import agent_timing, run_scenario_agent
+    from sim.fleet.netcfg import agent_timing, node_options, run_scenario_agent
 
     scn = load(args.scenario, args.overrides)
-    if scn.control.kind == "nsb":
+    if scn.control.nsb_process:
         raise ScenarioError(
-            "controller.kind = 'nsb': no agents run; the NSB process (`flotilla nsb`) "
-            "commands every vehicle"
+            "controller.kind = 'nsb' with controller.estimate = 'central': no agents run; "
+            "the NSB process (`flotilla nsb`) commands every vehicle"
         )
     if not 0 <= args.id < scn.vehicles:
         raise ScenarioError(f"--id: must lie in 0 .. {scn.vehicles - 1}, got {args.id}")
@@ -490,6 +492,12 @@ def cmd_agent(args: argparse.Namespace) -> int:
     _logging()
     bus = _bus(scn, 1 + args.id, args)
     try:
+        if scn.control.kind == "nsb":  # the distributed variant: vehicle i's NSB law
+            from agents.nsb_process import run_nsb_agent
+            from sim.fleet.nsb import make_nsb
+
+            options = node_options(scn, bus, steps, timing, hello=me)
+            return run_nsb_agent(make_nsb(scn), args.id, options)
         core = make_core(scn.controller, args.id)
         return run_scenario_agent(scn, core, bus, steps, timing, hello=me)
     finally:
@@ -511,7 +519,8 @@ def cmd_nsb(args: argparse.Namespace) -> int:
     if scn.control.estimate != "central":
         raise ScenarioError(
             f"controller.estimate = {scn.control.estimate!r}: the NSB process gathers every "
-            "position (central); the estimate from neighbours runs in process only"
+            "position (central); with the estimate from neighbours each vehicle's agent "
+            "runs the law (`flotilla agent --id I`, or `flotilla launch`)"
         )
     steps = _steps(scn, args.duration)
     realtime = bool(args.realtime)
@@ -1054,12 +1063,13 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def _agents_only(scn, command: str) -> None:
-    """`compose` and `netns` lay out a plant and agents; the NSB process has no place
-    there yet."""
-    if scn.control.kind == "nsb":
+    """`compose` and `netns` lay out a plant and agents (which run the distributed NSB
+    variant too); the central NSB process has no place there yet."""
+    if scn.control.nsb_process:
         raise ScenarioError(
             f"controller.kind = 'nsb': `flotilla {command}` starts the plant and agents "
-            "only; run the NSB process with `flotilla launch`"
+            "only; run the NSB process with `flotilla launch`, or give "
+            "controller.estimate = 'neighbours'"
         )
 
 

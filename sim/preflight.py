@@ -99,7 +99,7 @@ def check_fleet(scn: Scenario) -> None:
     free; in client mode every process's session opens through the router (a
     millisecond each), so a password the router refuses for one role is found too."""
     settings = Settings.of(scn, None, None)
-    nsb = scn.control.kind == "nsb"
+    nsb = scn.control.nsb_process
     if scn.network.mode == "peer":
         for own in range(len(endpoints(scn))):
             check_listen(zenoh_config(scn, own), settings, owner(own, nsb))

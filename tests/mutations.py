@@ -178,6 +178,23 @@ MUTATIONS = [
         ),
     ),
     Mutation(
+        "nsb-neighbours-s-ignored",
+        "agents/nsb.py",
+        "mixed = s + sum(self.mixing[i, j] * (heard[j].s - s) for j in nb)",
+        "mixed = s",
+        (
+            "tests/test_compare.py::"
+            "test_a_vehicle_step_uses_the_neighbours_heard_in_the_graphs_order",
+        ),
+    ),
+    Mutation(
+        "agents-hear-every-estimate",
+        "net/security.py",
+        'f"{p}/estimate/*/{i}",',
+        'f"{p}/estimate/**",',
+        ("tests/test_security.py::test_an_agent_tells_and_hears_only_its_own_estimates",),
+    ),
+    Mutation(
         "plant-waits-for-agents-under-nsb",
         "sim/fleet/roles.py",
         'return dict.fromkeys(range(scn.vehicles), keys.member("nsb", 0))',

@@ -7,12 +7,14 @@ import csv
 import numpy as np
 import pytest
 
-from agents.nsb import consensus_step
+from agents.nsb import NsbMemory, NsbPeer, consensus_step
 from agents.paths import make_path
 from sim.cli import main
 from sim.experiments.barycenter import barycenter_track
 from sim.experiments.compare import run_one
+from sim.fleet.nsb import make_nsb
 from sim.fleet.runner import Fleet
+from sim.plant.core import PlantCore
 from sim.scenario import ScenarioError, load
 
 
@@ -92,6 +94,32 @@ def test_distributed_nsb_estimates_the_barycenter_from_neighbours(vehicle):
     assert r.path_error[late].max() < 1.0
     # Measured: 0.057 m (marine), 0.032 m (unicycle) over the second half of the run.
     assert r.summary["fleet"]["max_consensus_spread_after_60s"] < 0.1
+
+
+def test_a_vehicle_step_uses_the_neighbours_heard_in_the_graphs_order():
+    """The distributed variant's vehicle step (NsbCore.local_step), which each agent runs
+    over the bus: the fleet's step is it for every vehicle; the order its neighbours'
+    packets came in changes no bit; one not heard weighs nothing, in the barycenter
+    estimate, the formation term and the s consensus."""
+    scn = load("marine", ["controller.kind=nsb", "controller.estimate=neighbours"])
+    core = make_nsb(scn)
+    X = PlantCore(scn).initial_states()
+    mem = NsbMemory(np.arange(6.0))  # every vehicle's s its own
+    fleet = core.step(mem, X, 0.0, 0)
+    peers = [NsbPeer(core.point(x), float(s)) for x, s in zip(X, mem.s, strict=True)]
+    heard = {4: peers[4], 2: peers[2]}  # 4's packet came first
+    mine = core.local_step(3, peers[3], X[3], heard, 0.0, 0)
+    assert mine.s == fleet.memory.s[3]
+    assert np.array_equal(mine.plan.Y, fleet.plans[3].Y)
+    g = core.basis.greville
+    s_dot = (mine.plan.S[-1] - mine.plan.S[0]) / (g[-1] - g[0])
+    pull = sum(core.mixing[3, j] * (peers[j].s - 3.0) for j in (2, 4))
+    assert mine.s == pytest.approx(3.0 + pull + s_dot * scn.horizon.dt, abs=1e-12)
+    alone = core.local_step(3, peers[3], X[3], {2: peers[2]}, 0.0, 0)
+    s_dot = (alone.plan.S[-1] - alone.plan.S[0]) / (g[-1] - g[0])
+    pull = core.mixing[3, 2] * (peers[2].s - 3.0)
+    assert alone.s == pytest.approx(3.0 + pull + s_dot * scn.horizon.dt, abs=1e-12)
+    assert not np.allclose(alone.velocity, mine.velocity)
 
 
 @pytest.mark.parametrize("graph", ["ring", "star"])

@@ -8,6 +8,7 @@ import os
 import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -28,10 +29,12 @@ from sim.fleet.roles import commanders
 from sim.scenario import load
 from sim.watch.output import write_run
 from sim.watch.top import Top
+from tests.test_faults import fleet_and_watch
 from tests.test_runtime import StateSteps, free_port_base
 
 CLI = [sys.executable, "-m", "sim.cli"]
 NSB = "controller.kind=nsb"
+NEIGHBOURS = "controller.estimate=neighbours"
 
 
 def launch_nsb(overrides: list[str], steps: int, out: Path) -> tuple[str, dict]:
@@ -65,6 +68,53 @@ def test_launch_runs_the_nsb_process_and_reproduces_the_in_process_run(tmp_path:
     assert summary["fleet"]["fallbacks"] == 0
 
 
+def test_launch_runs_the_distributed_nsb_as_agents_and_reproduces_the_in_process_run(
+    tmp_path: Path,
+) -> None:
+    # One agent per vehicle, each with its own state only, its neighbours' points and s
+    # over the bus (estimate/<i>/<j>): the in-process run's numbers (the measured
+    # difference is 0).
+    port = free_port_base(7)
+    stdout, summary = launch_nsb([f"network.port={port}", NEIGHBOURS], 120, tmp_path)
+    started = re.search(r"started (.*)", stdout).group(1)
+    assert "nsb=" not in started and all(f"agent {i}=" in started for i in range(6))
+    assert "all 7 processes ready" in stdout
+    assert "agent 3: ready (NSB), neighbours [2, 4]" in stdout
+    fleet = summary["fleet"]
+    # Measured: 0.60 m and 0.064 m, as in process.
+    assert fleet["max_path_error_after_60s"] < 1.0
+    assert fleet["max_consensus_spread_after_60s"] < 0.1
+    assert fleet["fallbacks"] == 0
+
+
+def test_the_distributed_nsb_goes_on_without_a_killed_agent(tmp_path: Path) -> None:
+    # Its neighbours stop waiting for it in the step under way (lockstep), and estimate
+    # the barycenter and move their s without it from then on; its vehicle holds. A
+    # neighbour that waited for it would wait the lockstep timeout, 60 s here, a step.
+    with fleet_and_watch(tmp_path, 100.0, lockstep=True) as (fleet, watch):
+        fleet.args += ["--set", NSB, "--set", NEIGHBOURS, "--set", "network.lockstep_timeout=60"]
+        fleet.start("plant")
+        watch.wait_for_plant(60)
+        for i in range(6):
+            fleet.start(f"agent {i}")
+        watch.wait_for(40, 120)
+        t0 = time.monotonic()
+        fleet.kill("agent 3")
+        status = fleet.wait_all(120)
+        rest = time.monotonic() - t0
+    text = fleet.succeeded(status)
+    for j in (2, 4):
+        assert f"agent {j}: neighbour 3 is gone; going on without it" in text, text
+    assert "agent 3 is gone; vehicle 3 flies its last plan" in text, text
+    print(f"the last 60 steps after the kill: {rest:.1f} s")
+    assert rest < 45.0  # measured 8.4 s, and 16.8 s on a loaded machine
+    ts = np.load(fleet.out / "timeseries.npz")
+    late = ts["t"] >= 70.0
+    others = np.delete(ts["path_error"][late], 3, axis=1).max()
+    print(f"max path error of the others after 70 s: {others:.3f} m")
+    assert others < 1.0
+
+
 def test_the_nsb_process_and_the_agents_refuse_the_other_controller(tmp_path: Path) -> None:
     res = subprocess.run([*CLI, "nsb", "marine"], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "controller.kind = 'mpc'" in res.stderr
@@ -76,12 +126,12 @@ def test_the_nsb_process_and_the_agents_refuse_the_other_controller(tmp_path: Pa
     )
     assert res.returncode == 2 and "flotilla nsb" in res.stderr
     res = subprocess.run(
-        [*CLI, "nsb", "marine", "--set", NSB, "--set", "controller.estimate=neighbours"],
+        [*CLI, "nsb", "marine", "--set", NSB, "--set", NEIGHBOURS],
         capture_output=True,
         text=True,
         timeout=60,
     )
-    assert res.returncode == 2 and "controller.estimate" in res.stderr
+    assert res.returncode == 2 and "flotilla agent --id I" in res.stderr
 
 
 def test_every_vehicle_holds_when_the_nsb_process_is_gone() -> None:
@@ -157,7 +207,12 @@ def test_a_dead_nsb_process_leaves_every_vehicle_holding(tmp_path: Path) -> None
     assert summary["status"] == "degraded" and "holding" in summary["verdict"]["rule"]
 
 
-def test_compose_and_netns_refuse_the_nsb_controller(capsys) -> None:
+def test_compose_and_netns_refuse_the_nsb_process_but_lay_out_distributed_agents(
+    capsys,
+) -> None:
     for command in ("compose", "netns"):
         assert main([command, "marine", "--set", NSB]) == 2
         assert f"`flotilla {command}` starts the plant and agents only" in capsys.readouterr().err
+    assert main(["compose", "marine", "--set", NSB, "--set", NEIGHBOURS]) == 0
+    services = capsys.readouterr().out
+    assert services.count('command: ["agent", "marine"') == 6 and '["nsb"' not in services

@@ -167,6 +167,52 @@ def test_a_secure_nsb_run_is_the_in_process_one(secure, tmp_path: Path) -> None:
     assert summary["fleet"]["fallbacks"] == 0
 
 
+def test_a_secure_distributed_nsb_run_is_the_in_process_one(secure, tmp_path: Path) -> None:
+    # Each agent as its own user tells its neighbours its point and s and hears theirs.
+    _, summary = launch_nsb([*secure[1], "controller.estimate=neighbours"], 30, tmp_path)
+    assert summary["fleet"]["fallbacks"] == 0
+
+
+def test_an_agent_tells_and_hears_only_its_own_estimates(secure) -> None:
+    _, _, port, creds = secure
+    agent0, agent1, agent2 = (_client(port, f"agent-{i}", creds[f"agent-{i}"]) for i in range(3))
+    got: list[tuple[str, str, bytes]] = []
+    lock = threading.Lock()
+
+    def on(who: str):
+        def record(sample: zenoh.Sample) -> None:
+            with lock:
+                got.append((who, str(sample.key_expr), sample.payload.to_bytes()))
+
+        return record
+
+    subs = [
+        agent0.declare_subscriber("flotilla/marine/estimate/*/0", on("agent-0")),
+        # Agent 2 asks for what is addressed to agent 0: the router denies the read.
+        agent2.declare_subscriber("flotilla/marine/estimate/*/0", on("agent-2")),
+        # ... and for its own, declared after it: once this one hears, both were seen.
+        agent2.declare_subscriber("flotilla/marine/estimate/*/2", on("agent-2")),
+    ]
+
+    def came(payload: bytes) -> bool:
+        with lock:
+            return any(p == payload for _, _, p in got)
+
+    for key, probe in (("1/0", b"probe 0"), ("1/2", b"probe 2")):
+        key = f"flotilla/marine/estimate/{key}"
+        assert until(lambda key=key, probe=probe: agent1.put(key, probe) or came(probe), 10)
+    agent1.put("flotilla/marine/estimate/2/0", b"spoofed")  # in agent 2's name
+    agent1.put("flotilla/marine/estimate/1/0", b"own")
+    assert until(lambda: came(b"own"), 10)
+    with lock:
+        passed = sorted((w, k, p) for w, k, p in got if not p.startswith(b"probe"))
+    assert passed == [("agent-0", "flotilla/marine/estimate/1/0", b"own")]
+    for sub in subs:
+        sub.undeclare()
+    for session in (agent0, agent1, agent2):
+        session.close()
+
+
 def test_top_watches_a_secure_fleet_as_the_observer(secure, tmp_path: Path) -> None:
     _, overrides, _, _ = secure
     sets = [x for o in overrides for x in ("--set", o)]

@@ -66,14 +66,15 @@ def launch(
     logger: Sequence[str] | None = None,
 ) -> int:
     """Start `flotilla plant` and `flotilla agent --id i` (or `flotilla nsb`, where
-    `controller.kind = "nsb"`) with the same scenario arguments `cli_args`; `extra` adds
+    `controller.kind = "nsb"` with the central estimate; with the estimate from
+    neighbours the agents run the NSB law) with the same scenario arguments `cli_args`; `extra` adds
     arguments per role ("plant", "agent", "nsb"). With
     `logger`, start `flotilla logger` with those extra arguments first; the run never
     depends on it."""
     extra = extra or {}
     base = [sys.executable, "-m", "sim.cli"]
     specs = [("plant", [*base, "plant", *cli_args, *extra.get("plant", ())])]
-    if scn.control.kind == "nsb":
+    if scn.control.nsb_process:
         specs.append(("nsb", [*base, "nsb", *cli_args, *extra.get("nsb", ())]))
     else:
         specs += [

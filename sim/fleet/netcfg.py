@@ -21,9 +21,9 @@ from sim.scenario import Scenario
 
 def endpoints(scn: Scenario) -> list[str]:
     """Peer mode's listening endpoints: the plant's first, then agent i's, or the one
-    NSB process's (`controller.kind = "nsb"`)."""
+    NSB process's (`controller.kind = "nsb"` with the central estimate)."""
     net = scn.network
-    controllers = 1 if scn.control.kind == "nsb" else scn.vehicles
+    controllers = 1 if scn.control.nsb_process else scn.vehicles
     return [f"tcp/{net.host}:{net.port + k}" for k in range(controllers + 1)]
 
 
@@ -33,7 +33,7 @@ def user(scn: Scenario, own: int | None) -> str:
         return "observer"
     if own == 0:
         return "plant"
-    return NSB_USER if scn.control.kind == "nsb" else agent_user(own - 1)
+    return NSB_USER if scn.control.nsb_process else agent_user(own - 1)
 
 
 def zenoh_config(

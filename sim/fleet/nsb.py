@@ -1,5 +1,7 @@
-"""The NSB/LOS baseline (agents.nsb) in closed loop with the plant: in process, and as the
-one central process over the bus that gathers every vehicle's state (`flotilla nsb`)."""
+"""The NSB/LOS baseline (agents.nsb) in closed loop with the plant, in process: the
+reference run of its processes over the bus, the one central process that gathers every
+vehicle's state (`flotilla nsb`) or, in the distributed variant, one agent per vehicle
+(`flotilla agent`, agents.nsb_process)."""
 
 from __future__ import annotations
 
@@ -29,7 +31,7 @@ def make_nsb(scn: Scenario, fleet: Fleet | None = None) -> NsbCore:
 
 def simulate_nsb(scn: Scenario, duration: float | None = None) -> RunLog:
     """The NSB controller and the plant in one process, one control step per ΔT: the
-    reference run of the NSB process over the bus (sim.fleet.nsb_node), which reads the
+    reference run of the NSB processes over the bus (agents.nsb_process), which read the
     same measured states off the plant's state messages."""
     core = make_nsb(scn)
     plant = PlantCore(scn)
@@ -42,5 +44,5 @@ def simulate_nsb(scn: Scenario, duration: float | None = None) -> RunLog:
         out = core.step(mem, plant.measure(X, t), t, k)
         mem = out.memory
         X, samples = plant.advance(X, t, out.plans, plant.measure(X, t))
-        log.add(samples, [StepRecord(out.compute_ms, False, 0)] * scn.vehicles, out.plans)
+        log.add(samples, [StepRecord(float(ms), False, 0) for ms in out.vehicle_ms], out.plans)
     return log

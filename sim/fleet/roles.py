@@ -8,8 +8,9 @@ from sim.scenario import Scenario
 
 
 def commanders(scn: Scenario) -> dict[int, str]:
-    """Who sends vehicle i's commands, by its name in the membership: agent i, or the
-    one NSB process for every vehicle (`controller.kind = "nsb"`)."""
-    if scn.control.kind == "nsb":
+    """Who sends vehicle i's commands, by its name in the membership: agent i (the MPC,
+    or the distributed NSB variant, `controller.estimate = "neighbours"`), or the one
+    NSB process for every vehicle (`controller.kind = "nsb"`, the central estimate)."""
+    if scn.control.nsb_process:
         return dict.fromkeys(range(scn.vehicles), keys.member("nsb", 0))
     return {i: keys.member("agent", i) for i in range(scn.vehicles)}
