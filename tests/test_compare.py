@@ -9,6 +9,7 @@ import pytest
 
 from agents.nsb import NsbMemory, NsbPeer, consensus_step
 from agents.paths import make_path
+from agents.vehicles.quadrotor import acceleration_cap
 from sim.cli import main
 from sim.experiments.barycenter import barycenter_track
 from sim.experiments.compare import run_one
@@ -74,6 +75,42 @@ def test_nsb_brings_the_barycenter_onto_the_path_at_the_desired_speed(vehicle):
     assert np.abs(speed - r.scn.cost.U_d).max() < 0.05 * r.scn.cost.U_d
     assert r.formation_error[late].max() < 0.2
     assert r.row == {} and r.summary["status"] in ("ok", "degraded")
+
+
+def test_nsb_flies_the_quadrotors_up_the_helix():
+    """3-D LOS: the barycenter onto the helix, the triangle in its null space, velocity
+    references that the quadrotors' geometric controller flies (their `follow`)."""
+    r = run_one("nsb", "quadrotor", [], 60.0)
+    late = r.t >= 30.0
+    # Measured: 0.073 m, 0.055 m, 0.011 m and 2e-4 m/s after 30 s.
+    assert r.path_error[late].max() < 0.1
+    assert r.bary.cross_track[late].max() < 0.08
+    assert r.formation_error[late].max() < 0.02
+    assert np.abs(r.bary.speed[late] - r.scn.cost.U_d).max() < 0.01
+    assert r.summary["status"] == "ok"
+    assert max(a["max_input_violation"] for a in r.summary["agents"]) == 0.0
+
+
+def test_the_quadrotor_follows_a_velocity_within_its_limits():
+    scn = load("quadrotor", ["controller.kind=nsb"])
+    core = make_nsb(scn)
+    model = core.model
+    x = np.zeros(18)
+    x[3:6] = [0.2, 0.0, 0.0]
+    q = np.array([1.0, 2.0, 3.0])
+    g = core.basis
+    for v, settles in (([0.3, 0.1, 0.0], True), ([2.0, 0.0, 0.5], False)):
+        Y, _ = core.follow(g, model, x, q, np.array(v))
+        # C2 with the state: its position and velocity.
+        assert np.allclose(g.matrix(np.array([0.0]), 0) @ Y, q)
+        assert np.allclose(g.matrix(np.array([0.0]), 1) @ Y, x[3:6])
+        tau = np.linspace(0.0, g.knots[-1], 401)
+        speed = np.linalg.norm(g.matrix(tau, 1) @ Y, axis=1)
+        accel = np.linalg.norm(g.matrix(tau, 2) @ Y, axis=1)
+        assert speed.max() <= (1 - model.margin) * model.v_max + 1e-12
+        assert accel.max() <= acceleration_cap(model) + 1e-9
+        if settles:  # after the first knot interval, at v
+            assert np.allclose(g.matrix(np.array([1.0, 5.0]), 1) @ Y, v)
 
 
 def test_the_controller_table_is_checked():

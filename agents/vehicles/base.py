@@ -20,6 +20,24 @@ Follow = Callable[[Basis, Any, np.ndarray, np.ndarray, np.ndarray], tuple[np.nda
 """(basis, model, x, q, v) → a command's coefficients and frame (ControllerVehicle.follow)."""
 
 
+def ramp(basis: Basis) -> np.ndarray:
+    """Coefficients of g(τ) = 1 − B_0(τ)/B_0(0) scaled so that g(0) = 0 and ġ(0) = 1: it
+    settles at its last value after the first knot interval, with ġ falling to 0."""
+    _, D = basis.derivative_map
+    g = np.full(basis.n, 1.0 / D[0, 1])
+    g[0] = 0.0
+    return g
+
+
+def velocity_line(basis: Basis, q: np.ndarray, vel: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The coefficients of a `follow` for a vehicle whose flat output is its position:
+    the point on the straight line q + v τ, C2-consistent with the point q moving at
+    vel (y(0) = q, ẏ(0) = vel), the gap vel − v taken out over the first knot interval
+    (`ramp`). The autopilot's feed-forward ÿ then accelerates the point toward v with
+    the time constant of that interval."""
+    return q + basis.greville[:, None] * v[None, :] + ramp(basis)[:, None] * (vel - v)[None, :]
+
+
 @dataclass(frozen=True)
 class ControllerVehicle:
     """A vehicle kind as the agent sees it.

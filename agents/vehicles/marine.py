@@ -18,7 +18,7 @@ import scipy.sparse as sp
 from agents.flat import Frame, PositionOutput
 from agents.sampled import Grid, advance_samples
 from agents.splines import Basis, Coeffs, apply
-from agents.vehicles.base import ControllerVehicle, Problems
+from agents.vehicles.base import ControllerVehicle, Problems, velocity_line
 
 _OCTAGON = [(np.cos(k * np.pi / 4), np.sin(k * np.pi / 4)) for k in range(8)]
 
@@ -225,25 +225,13 @@ def safe(
     return q + speed * basis.greville[:, None] * heading, Frame(np.zeros(2), 0.0)
 
 
-def ramp(basis: Basis) -> np.ndarray:
-    """Coefficients of g(τ) = 1 − B_0(τ)/B_0(0) scaled so that g(0) = 0 and ġ(0) = 1: it
-    settles at its last value after the first knot interval, with ġ falling to 0."""
-    _, D = basis.derivative_map
-    g = np.full(basis.n, 1.0 / D[0, 1])
-    g[0] = 0.0
-    return g
-
-
 def follow(
     basis: Basis, model: MarineModel, x: np.ndarray, q: np.ndarray, v: np.ndarray
 ) -> tuple[np.ndarray, Frame]:
-    """The hand on the straight line q + v τ, C2-consistent: y(0) = q and ẏ(0) the
-    measured hand velocity (33), whose difference from v the ramp (`ramp`) takes out
-    over the first knot interval. The autopilot's feed-forward ÿ then accelerates the
-    hand toward v with the time constant of that interval."""
+    """The hand on the straight line q + v τ from the measured hand velocity (33)
+    (`velocity_line`)."""
     _, vel = hand_state(x[None, :], model.L, np.asarray(model.current))
-    Y = q + basis.greville[:, None] * v[None, :] + ramp(basis)[:, None] * (vel[0] - v)[None, :]
-    return Y, Frame(np.zeros(2), 0.0)
+    return velocity_line(basis, q, vel[0], v), Frame(np.zeros(2), 0.0)
 
 
 def position(model: MarineModel, X: np.ndarray) -> np.ndarray:

@@ -23,7 +23,7 @@ import numpy as np
 
 from agents.flat import Frame, PositionOutput
 from agents.splines import Basis, apply
-from agents.vehicles.base import ControllerVehicle, Problems
+from agents.vehicles.base import ControllerVehicle, Problems, ramp, velocity_line
 
 _OCTAGON = [(np.cos(k * np.pi / 4), np.sin(k * np.pi / 4)) for k in range(8)]
 # The cube's 6 face and 8 corner directions.
@@ -146,6 +146,46 @@ def safe(
     return np.tile(q, (basis.n, 1)), Frame(np.zeros(3), 0.0)
 
 
+def acceleration_cap(model: QuadrotorModel) -> float:
+    """The largest acceleration ‖ÿ‖ that keeps a plan within the tilt and thrust left to
+    it (`margin`) in every direction: with θ' the tilt and a = ÿ + g e3, ‖ÿ‖ ≤ c keeps
+    ‖(a_x, a_y)‖ ≤ tan θ' a_z where c ≤ tan θ' g/(1 + tan θ'), a_z ≤ a_max cos θ' where
+    c ≤ a_max cos θ' − g, and a_z ≥ a_min where c ≤ g − a_min."""
+    keep = 1.0 - model.margin
+    tilt = keep * model.theta_max
+    a_max, a_min = keep * model.T_max / model.mass, model.T_min / model.mass / keep
+    t = np.tan(tilt)
+    return min(t * model.g / (1 + t), a_max * np.cos(tilt) - model.g, model.g - a_min)
+
+
+def follow(
+    basis: Basis, model: QuadrotorModel, x: np.ndarray, q: np.ndarray, v: np.ndarray
+) -> tuple[np.ndarray, Frame]:
+    """A velocity reference as a command: the point on the line q + v′ τ from the
+    measured velocity (`velocity_line`), which the geometric controller flies with the
+    line's acceleration, jerk and snap as feed-forward. v′ is v no faster than the speed
+    left to the plan, (1 − margin) v_max, and where the change from the measured
+    velocity would ask more than `acceleration_cap` (the ramp's ÿ is largest at τ = 0;
+    its coefficients bound it), only as much of the change as that allows: the rest
+    comes in the next steps."""
+    speed, cap = float(np.linalg.norm(v)), (1.0 - model.margin) * model.v_max
+    if speed > cap:
+        v = v * (cap / speed)
+    vel = x[3:6]
+    db, D1 = basis.derivative_map
+    _, D2 = db.derivative_map
+    peak = float(np.abs(D2 @ D1 @ ramp(basis)).max()) * float(np.linalg.norm(v - vel))
+    a = acceleration_cap(model)
+    if peak > a:
+        v = vel + (v - vel) * (a / peak)
+    return velocity_line(basis, q, vel, v), Frame(np.zeros(3), 0.0)
+
+
+def position(model: QuadrotorModel, X: np.ndarray) -> np.ndarray:
+    """The positions, the first three entries of the states."""
+    return X[:, :3].copy()
+
+
 def check(tables: dict[str, Any]) -> Problems:
     md: QuadrotorModel = tables["quadrotor"]
     if not md.mass > 0:
@@ -172,4 +212,6 @@ VEHICLE = ControllerVehicle(
     still=still,
     safe=safe,
     check=check,
+    follow=follow,
+    position=position,
 )
