@@ -13,6 +13,7 @@ from agents.vehicles.quadrotor import acceleration_cap
 from sim.cli import main
 from sim.experiments.barycenter import barycenter_track
 from sim.experiments.compare import run_one
+from sim.experiments.compare_index import index
 from sim.fleet.nsb import make_nsb
 from sim.fleet.runner import Fleet
 from sim.plant.core import PlantCore
@@ -48,6 +49,27 @@ def test_compare_writes_the_report_for_every_controller(tmp_path, capsys):
     md = (out / "report.md").read_text()
     assert "NSB / LOS" in md and "closed-loop cost" in md
     assert "time to form" in capsys.readouterr().out
+
+
+def test_compare_leaves_out_a_baseline_the_scenario_refuses_and_says_why(tmp_path):
+    # An obstacle far off the path: the MPC keeps off it; NSB and collocation cannot.
+    far = "obstacles=[{center=[500.0, 500.0], radius=1.0}]"
+    out = tmp_path / "cmp"
+    args = ["compare", "marine", "--with", "nsb,collocation", "--set", far]
+    assert main([*args, "--duration", "10", "--out", str(out)]) == 0
+    with (out / "results.csv").open() as fh:
+        assert [r["controller"] for r in csv.DictReader(fh)] == ["mpc"]
+    md = (out / "report.md").read_text()
+    for line in (
+        "Not run: distributed collocation MPC: the scenario refuses it (obstacles: acts on",
+        "Not run: NSB / LOS (central): the scenario refuses it (obstacles: needs",
+    ):
+        assert line in md, md
+    assert "scenario /" not in md  # the reason, not the scenario file's path
+    (tmp_path / "index").mkdir()
+    (out).rename(tmp_path / "index" / "marine")
+    text = index(tmp_path / "index")
+    assert "Not run: NSB / LOS (central): the scenario refuses it" in text
 
 
 def test_compare_refuses_an_unknown_controller(tmp_path, capsys):
@@ -185,11 +207,17 @@ def test_the_barycenter_track_measures_distance_to_the_path_and_speed():
     track = barycenter_track(path, t, b[:, None, :] + slots[None], 60.0)
     assert np.allclose(track.cross_track, 2.0, atol=1e-9)
     assert np.allclose(track.speed, 0.8)
-    # On a curve, between the samples: a barycenter on the path is on it to a micrometre.
+    # On a curve, between the samples: a barycenter on the path is on it to a nanometre.
     sine = make_path("sine", amplitude=15.0, wavelength=200.0)
     on = sine.position(np.linspace(0.0, 40.0, 401) + 0.0123)
     track = barycenter_track(sine, t[: len(on)], on[:, None, :], 60.0)
-    assert track.cross_track.max() < 1e-5
+    assert track.cross_track.max() < 1e-9
+    # And on the quadrotor's helix (κ = 0.25 1/m), where the chords between the 2 cm
+    # samples are 12 µm off the path: to a nanometre.
+    helix = make_path("helix", center=[0.0, 4.0, 1.0], radius=4.0, pitch=2.0)
+    on = helix.position(np.linspace(0.0, 40.0, 401) + 0.0123)
+    track = barycenter_track(helix, t[: len(on)], on[:, None, :], 60.0)
+    assert track.cross_track.max() < 1e-9
     # Nearest to the first sample (s = -50): its distance, not NaN.
     behind = sine.position(np.array([-60.0]))
     track = barycenter_track(sine, t[:2], np.repeat(behind, 2, axis=0)[:, None, :], 60.0)

@@ -4,9 +4,10 @@ import pathlib
 
 import numpy as np
 import pytest
+from matplotlib import colormaps
 from matplotlib.image import imread
 
-from agents.paths import CirclePath, Path, SinePath
+from agents.paths import CirclePath, HelixPath, Path, SinePath
 from sim.watch.figures import plot_errors, plot_plane
 
 # Corners and edge midpoints of an equilateral triangle of side 20 m, about its centroid.
@@ -114,3 +115,18 @@ def test_the_errors_are_the_given_ones_up_to_t_max(drawn, log: bool, tmp_path) -
         x, y = ln.get_data()
         assert np.array_equal(x, t[keep]) and np.array_equal(y, err[keep, i])
     assert ax.get_yscale() == ("log" if log else "linear")
+
+
+def test_plot_plane_draws_a_fleet_in_space(tmp_path: pathlib.Path) -> None:
+    # The path's points out of view are NaN; they once made the 3-D box's aspect NaN,
+    # and the figure held its legend alone.
+    path = HelixPath(center=(0.0, 4.0, 1.0), radius=4.0, pitch=2.0)
+    t = np.linspace(0.0, 50.0, 200)
+    slots = np.array([[0.5, 0.0, 0.0], [-0.5, 0.5, 0.0], [-0.5, -0.5, 0.0]])
+    q_d = path.position(t)[:, None, :] + np.einsum("kab,nb->kna", path.rotation(t), slots)
+    out = tmp_path / "space.png"
+    plot_plane(path, q_d, q_d, out)
+    pixels = imread(out)[..., :3]
+    first = np.array(colormaps["tab10"](0)[:3])
+    drawn = np.all(np.abs(pixels - first) < 0.05, axis=-1).sum()
+    assert drawn > 1000, drawn  # vehicle 0's track, not its legend entry alone

@@ -14,6 +14,7 @@ from __future__ import annotations
 import base64
 import csv
 import dataclasses
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -27,7 +28,8 @@ from net.codec import WIRE_DTYPES, encode
 from net.messages import AdmmMsg, CmdMsg, StateMsg
 from sim.experiments.barycenter import BarycenterTrack, barycenter_track
 from sim.fleet.runner import Fleet, RunLog, init_rounds, simulate
-from sim.scenario import Scenario, load
+from sim.scenario import Scenario, ScenarioError, load
+from sim.vehicles import plant_vehicle
 from sim.watch.figures import plot_plane
 from sim.watch.summary import summarize, timeseries
 
@@ -46,6 +48,8 @@ OVERRIDES = {
     "nsb": ["controller.kind=nsb"],
 }
 DPI = 110
+# How the report names a baseline it left out (compare_index copies these).
+NOT_RUN = "Not run:"
 
 
 def _colour(name: str):
@@ -203,12 +207,16 @@ def figures_of_merit(r: Result, threshold: float) -> dict:
     }
 
 
-def _input_bounds(scn: Scenario, n_u: int) -> list[tuple[float | None, float | None]]:
-    """Bounds of each input from the controller's model table: fields u<k>_min, u<k>_max
-    (none where the model has no such fields, as the marine vehicle's)."""
+def _input_bounds(scn: Scenario, n_u: int) -> list[tuple[str, float | None, float | None]]:
+    """Each input's name and bounds: the plant's where it names them (`input_bounds`),
+    else u<k> with the controller's model table's fields u<k>_min, u<k>_max (none where
+    the model has no such fields, as the marine vehicle's)."""
+    plant = plant_vehicle(scn)
+    if hasattr(plant, "input_bounds"):
+        return plant.input_bounds()
     model = scn.controller.tables[next(iter(scn.controller.tables))]
     return [
-        (getattr(model, f"u{k + 1}_min", None), getattr(model, f"u{k + 1}_max", None))
+        (f"u{k + 1}", getattr(model, f"u{k + 1}_min", None), getattr(model, f"u{k + 1}_max", None))
         for k in range(n_u)
     ]
 
@@ -273,18 +281,20 @@ def _inputs_figure(results: list[Result], out: Path) -> None:
             ax.plot(r.t, lo, color=_colour(r.name), lw=1.0)
     for k, ax in enumerate(axes):
         # A transient of one controller may be a hundred times the others' inputs:
-        # linear near zero, logarithmic beyond, so that both stay readable.
+        # then linear near zero, logarithmic beyond, so that both stay readable.
         scale = max(float(np.percentile(np.abs(r.u[:, :, k]), 50)) for r in results)
-        ax.set_yscale("symlog", linthresh=max(scale, 1e-3))
-        for b in bounds[k]:
+        peak = max(float(np.abs(r.u[:, :, k]).max()) for r in results)
+        name, *limits = bounds[k]
+        if peak > 20 * scale:
+            ax.set_yscale("symlog", linthresh=max(scale, 1e-3))
+            name += ", symlog"
+        for b in limits:
             if b is not None:
                 ax.axhline(b, color="k", ls="--", lw=1.2)
-        ax.set_ylabel(f"u{k + 1}")
+        ax.set_ylabel(name)
         ax.grid(True, alpha=0.3)
-    note = (
-        "" if any(b is not None for bk in bounds for b in bk) else " (this vehicle has no bounds)"
-    )
-    _legend(fig, axes[0], f"Inputs, range over the fleet (symlog); dashed: bounds{note}")
+    note = "" if any(b is not None for _, *bk in bounds for b in bk) else " (none for this vehicle)"
+    _legend(fig, axes[0], f"Inputs, range over the fleet; dashed: bounds{note}")
     axes[-1].set_xlabel("t (s)")
     fig.savefig(out, dpi=DPI)
 
@@ -376,14 +386,25 @@ def compare(
     command: str = "",
     log: Callable[[str], None] = print,
 ) -> list[dict]:
-    """Run the distributed MPC and every controller in `with_`, write the report."""
+    """Run the distributed MPC and every controller in `with_`, write the report. A
+    baseline that the scenario's loader refuses (a vehicle without a collocation model
+    or without `follow`) is left out, and the report says why."""
     overrides = list(overrides or [])
     names = ["mpc", *[n for n in CONTROLLERS if n in with_ and n != "mpc"]]
     out.mkdir(parents=True, exist_ok=True)
     results = []
+    skipped: list[str] = []
     for name in names:
         log(f"compare: {name} ({LABELS[name]}) ...")
-        r = run_one(name, scenario, overrides, duration)
+        try:
+            r = run_one(name, scenario, overrides, duration)
+        except ScenarioError as e:
+            if name == "mpc":
+                raise
+            why = re.sub(r"^scenario [^:]*: ", "", str(e))  # not the file's path, here
+            skipped.append(f"{LABELS[name]}: the scenario refuses it ({why}).")
+            log(f"compare: {name}: not run: {why}")
+            continue
         r.row = figures_of_merit(r, threshold)
         results.append(r)
         log(
@@ -412,12 +433,15 @@ def compare(
         w.writerows(rows)
     scn = results[0].scn
     intro = _intro(scn, results, threshold, command)
-    why = _verdicts(rows)
-    md = [intro, "", _table_md(rows), "", *([why, ""] if why else [])]
+    # Why each verdict is what it is, and what was left out: a paragraph each.
+    notes = [n for n in (_verdicts(rows), *(f"{NOT_RUN} {n}" for n in skipped)) if n]
+    md = [intro, "", _table_md(rows), ""]
+    for n in notes:
+        md += [n, ""]
     for title, f in figs:
         md += [f"### {title}", "", f"![{title}]({f.name})", ""]
     (out / "report.md").write_text("\n".join(md))
-    (out / "report.html").write_text(_html(intro, rows, figs, why))
+    (out / "report.html").write_text(_html(intro, rows, figs, notes))
     return rows
 
 
@@ -470,7 +494,7 @@ def _verdicts(rows: list[dict]) -> str:
     )
 
 
-def _html(intro: str, rows: list[dict], figs: list[tuple[str, Path]], why: str) -> str:
+def _html(intro: str, rows: list[dict], figs: list[tuple[str, Path]], notes: list[str]) -> str:
     import html
 
     parts = [
@@ -489,8 +513,7 @@ def _html(intro: str, rows: list[dict], figs: list[tuple[str, Path]], why: str) 
         cells = [LABELS[r[k]] if k == "controller" else _fmt(r[k], spec) for k, _, spec in COLUMNS]
         parts.append("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in cells) + "</tr>")
     parts.append("</table>")
-    if why:
-        parts.append(f"<p>{html.escape(why)}</p>")
+    parts += [f"<p>{html.escape(n)}</p>" for n in notes]
     for title, f in figs:
         data = base64.b64encode(f.read_bytes()).decode()
         parts.append(

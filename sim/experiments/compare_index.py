@@ -1,8 +1,8 @@
 """The index of the comparison reports in one folder (docs/compare/README.md): each
 scenario's command, its errors after forming per controller, and the controllers that do
-not apply to it, with the reason.
+not apply to it, with the reason its report gives.
 
-    python -m sim.experiments.compare_index DIR [--skip SCENARIO=WHY ...]
+    python -m sim.experiments.compare_index DIR
 """
 
 from __future__ import annotations
@@ -12,14 +12,14 @@ import csv
 import re
 from pathlib import Path
 
-from sim.experiments.compare import LABELS
+from sim.experiments.compare import LABELS, NOT_RUN
 
 
 def _number(v: str, spec: str) -> str:
     return "—" if v in ("", "None") else format(float(v), spec)
 
 
-def index(folder: Path, skipped: dict[str, list[str]]) -> str:
+def index(folder: Path) -> str:
     """The index's Markdown: one section per report folder under `folder`."""
     lines = [
         "# Controllers compared on the shipped scenarios",
@@ -30,8 +30,8 @@ def index(folder: Path, skipped: dict[str, list[str]]) -> str:
         "",
     ]
     for report in sorted(folder.glob("*/report.md")):
-        name = report.parent.name
-        made = re.search(r"Made with `([^`]*)`", report.read_text())
+        name, text = report.parent.name, report.read_text()
+        made = re.search(r"Made with `([^`]*)`", text)
         with (report.parent / "results.csv").open() as fh:
             rows = list(csv.DictReader(fh))
         lines += [f"## [{name}]({name}/report.md)", ""]
@@ -53,27 +53,17 @@ def index(folder: Path, skipped: dict[str, list[str]]) -> str:
         for r in rows:
             if r["verdict_rule"]:
                 lines += [f"{LABELS[r['controller']]}: {r['verdict']}, {r['verdict_rule']}.", ""]
-        for why in skipped.get(name, []):
-            lines += [f"Not run here: {why}", ""]
+        for para in text.split("\n\n"):
+            if para.startswith(NOT_RUN):
+                lines += [para, ""]
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("dir", type=Path)
-    p.add_argument(
-        "--skip",
-        action="append",
-        default=[],
-        metavar="SCENARIO=WHY",
-        help="a controller that does not apply to a scenario, and why; repeatable",
-    )
     args = p.parse_args(argv)
-    skipped: dict[str, list[str]] = {}
-    for item in args.skip:
-        name, _, why = item.partition("=")
-        skipped.setdefault(name, []).append(why)
-    (args.dir / "README.md").write_text(index(args.dir, skipped))
+    (args.dir / "README.md").write_text(index(args.dir))
     print(f"wrote {args.dir / 'README.md'}")
     return 0
 

@@ -154,10 +154,19 @@ class QuadrotorPlant:
     def limit_attempts(self, u: np.ndarray) -> np.ndarray:
         return np.zeros(u.shape[:-1], bool)
 
-    def input_violation(self, u: np.ndarray) -> np.ndarray:
+    def input_bounds(self) -> list[tuple[str, float | None, float | None]]:
+        """Each executed input's name and limits (None: none), as `executed` gives them."""
         p = self.params
-        lo = np.array([p.T_min, -np.inf, -np.inf])
-        hi = np.array([p.T_max, p.theta_max, p.v_max])
+        return [
+            ("thrust (N)", p.T_min, p.T_max),
+            ("tilt (rad)", None, p.theta_max),
+            ("speed (m/s)", None, p.v_max),
+        ]
+
+    def input_violation(self, u: np.ndarray) -> np.ndarray:
+        bounds = self.input_bounds()
+        lo = np.array([-np.inf if b is None else b for _, b, _ in bounds])
+        hi = np.array([np.inf if b is None else b for _, _, b in bounds])
         return np.maximum(np.maximum(lo - u, u - hi), 0.0).max(axis=-1)
 
     def pose(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

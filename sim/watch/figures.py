@@ -112,7 +112,10 @@ def plot_plane(
     if n_q == 2:
         ax.set_aspect("equal", adjustable="datalim")
     else:
-        ax.set_box_aspect(np.ptp(np.concatenate([xy, q.reshape(-1, 3)]), axis=0) + 1e-9)
+        # The path's points outside the view are NaN (_path_in_view): a NaN aspect
+        # would leave the axes empty.
+        pts = np.concatenate([xy, q.reshape(-1, 3)])
+        ax.set_box_aspect(np.nanmax(pts, axis=0) - np.nanmin(pts, axis=0) + 1e-9)
         ax.set_zlabel("z [m]")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
