@@ -76,13 +76,14 @@ _STATE = _Schema(
 )
 _ADMM = _Schema(
     AdmmMsg,
-    "admm",
+    "a",  # one letter: the packet that goes out most keeps within 160 bytes with its time
     (
         _Field("step", "k", int),
         _Field("round", "r", int),
         _Field("sender", "i", int),
         _Field("receiver", "j", int),
         _Field("w", "w", _ARRAY),
+        _Field("sent", "c", int),
     ),
     ("sender", "receiver"),
 )

@@ -12,7 +12,7 @@ from enum import StrEnum
 from net.rejected import Rejected
 
 ROOT = "flotilla"
-ROLES = ("agent", "plant", "logger", "nsb")
+ROLES = ("agent", "plant", "logger", "nsb", "vehicle", "observer")
 
 # Fleet names become key chunks: no slashes, no wildcards, nothing zenoh treats specially.
 _FLEET = re.compile(r"[A-Za-z0-9_.\-]+")
@@ -32,6 +32,8 @@ class Kind(StrEnum):
     HEALTH = "health"  # a role's process i, once a second: its own account, for `flotilla top`
     HELLO = "hello"  # a role's process i's queryable: who it is and what it runs (net.hello)
     MISSION = "mission"  # `flotilla mission` → every process: a formation change, ahead
+    TRACE = "trace"  # vehicle process i → the observer: what it executed in a step
+    EPOCH = "epoch"  # a role's process i's queryable and puts: the fleet's clock epoch
 
 
 # How many ids follow the kind chunk in a key.
@@ -46,6 +48,8 @@ _ARITY = {
     Kind.HEALTH: 1,
     Kind.HELLO: 1,
     Kind.MISSION: 0,
+    Kind.TRACE: 1,
+    Kind.EPOCH: 1,
 }
 
 
@@ -54,7 +58,7 @@ class ParsedKey:
     fleet: str
     kind: Kind
     ids: tuple[int, ...]
-    role: str | None = None  # only for Kind.ALIVE, Kind.HEALTH and Kind.HELLO
+    role: str | None = None  # only for Kind.ALIVE, Kind.HEALTH, Kind.HELLO and Kind.EPOCH
 
 
 def valid_fleet(fleet: str) -> bool:
@@ -119,6 +123,18 @@ def mission(fleet: str) -> str:
     return f"{prefix(fleet)}/{Kind.MISSION}"
 
 
+def trace(fleet: str, i: int) -> str:
+    return f"{prefix(fleet)}/{Kind.TRACE}/{_id(i)}"
+
+
+def epoch(fleet: str, role: str, i: int) -> str:
+    return f"{prefix(fleet)}/{Kind.EPOCH}/{member(role, i)}"
+
+
+def epoch_all(fleet: str) -> str:
+    return f"{prefix(fleet)}/{Kind.EPOCH}/**"
+
+
 def every(fleet: str, kind: Kind) -> str:
     """All keys of one kind in the fleet, e.g. every agent's command for the plant."""
     return f"{prefix(fleet)}/{Kind(kind)}/**"
@@ -160,7 +176,7 @@ def parse(key: str) -> ParsedKey:
     except ValueError:
         raise Rejected("key", f"{key!r} has unknown kind {kind_chunk!r}") from None
     role = None
-    if kind in (Kind.ALIVE, Kind.HEALTH, Kind.HELLO):
+    if kind in (Kind.ALIVE, Kind.HEALTH, Kind.HELLO, Kind.EPOCH):
         role, rest = rest[0], rest[1:]
         if role not in ROLES:
             raise Rejected("key", f"{key!r} has unknown role {role!r}")

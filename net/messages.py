@@ -10,7 +10,7 @@ import numpy as np
 
 # Bump on any change of fields, their meaning or their encoding: receivers drop
 # packets of any other version instead of misreading them.
-SCHEMA_VERSION = 5
+SCHEMA_VERSION = 6
 
 
 @dataclass(frozen=True, eq=False)
@@ -32,6 +32,10 @@ class AdmmMsg:
     sender: int
     receiver: int
     w: np.ndarray  # (n,) spline coefficients
+    # The sender's clock when it sent the packet, in µs modulo 2**32 (five bytes on the
+    # wire; net.clock): the receiver's clock minus this is the link's delay plus the two
+    # clocks' offset, what rounds on clocks must bound (network.timing = "clock").
+    sent: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,4 +93,23 @@ class StatusMsg:
     holding: bool
 
 
-Message = StateMsg | AdmmMsg | CmdMsg | MetricsMsg | StatusMsg
+@dataclass(frozen=True, eq=False)
+class TraceMsg:
+    """What vehicle `vehicle` executed during step `step`, at the start of every substep
+    (sim.plant.core.Samples, one vehicle's column), vehicle process → observer: with no
+    plant, the run's figures of merit are gathered from these (flotilla record)."""
+
+    step: int
+    vehicle: int
+    t: np.ndarray  # (n_sub,)
+    q: np.ndarray  # (n_sub, n_q) controlled point
+    u: np.ndarray  # (n_sub, n_u) the inputs the autopilot used
+    s: np.ndarray  # (n_sub,) s_i(t) of the plan being flown
+    s_dot: np.ndarray  # (n_sub,)
+    x: np.ndarray  # (n_x,) the true state at the step's end, for the observer's poses
+    fallback: bool  # the plan flown is a fallback or the command was late
+    late: bool  # the step's command missed its deadline
+    holding: bool  # the agent is gone: the vehicle flies its last plan, then holds
+
+
+Message = StateMsg | AdmmMsg | CmdMsg | MetricsMsg | StatusMsg | TraceMsg
