@@ -16,7 +16,7 @@ import logging
 import threading
 import time
 from contextlib import AbstractContextManager, ExitStack, nullcontext
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import partial
 
 import numpy as np
@@ -36,6 +36,7 @@ from agents.separation import slots
 from net import keys
 from net.barrier import NeighbourBarrier
 from net.bus import Bus, Callback
+from net.clock import Clock, ClockRounds, FleetEpoch
 from net.codec import WIRE_DTYPES, Decoder, encode, receive
 from net.drops import DropCounter
 from net.health import Health
@@ -86,6 +87,11 @@ class AgentTiming:
     time_scale: float = 1.0  # wall seconds per simulated second (real time)
     plant_timeout: float = 0.0  # s to wait for a plant that went away (real time; 0: none)
     silent_rounds: int = 20  # missed rounds in a row after which a neighbour is dead
+    # Rounds on clocks (network.timing = "clock"): the state comes from vehicle i's own
+    # process, the epoch is agreed with the fleet, and every round's deadline is on the
+    # clock; None: the plant starts the steps.
+    rounds: ClockRounds | None = None
+    clock: Clock = field(default_factory=Clock)  # what stamps the packets
 
 
 def make_core(cfg: ControllerConfig, agent: int) -> AgentCore:
@@ -104,7 +110,9 @@ class AgentPorts:
 
     state: str  # in: x_i(t_k), from the plant
     admm_in: str  # in: w_j→i, from every neighbour j
-    plant_alive: str  # in: the plant's token; lockstep ends with it, real time waits
+    # in: the token of what sends the state, the plant or (rounds on clocks) vehicle i's
+    # process; lockstep ends with it, real time waits
+    plant_alive: str
     admm_out: dict[int, str]  # out: w_i→j, to each neighbour j
     cmd: str  # out: cmd_i(k) for the plant and the logger, step k − 1's metrics on it
     cmds: str  # in, with [safety]: every vehicle's cmd_j, for the separation
@@ -113,11 +121,13 @@ class AgentPorts:
     alive: str  # out: the token, declared once every input is in place
 
     @classmethod
-    def of(cls, fleet: str, agent: int, nbrs: list[int]) -> AgentPorts:
+    def of(cls, fleet: str, agent: int, nbrs: list[int], vehicle: bool = False) -> AgentPorts:
         return cls(
             state=keys.state(fleet, agent),
             admm_in=keys.admm_inbox(fleet, agent),
-            plant_alive=keys.alive(fleet, "plant", 0),
+            plant_alive=keys.alive(fleet, "vehicle", agent)
+            if vehicle
+            else keys.alive(fleet, "plant", 0),
             admm_out={j: keys.admm(fleet, agent, j) for j in nbrs},
             cmd=keys.cmd(fleet, agent),
             cmds=f"{keys.prefix(fleet)}/{keys.Kind.CMD}/*",
@@ -162,7 +172,8 @@ class AgentNode(Node):
         self.gate = gate or nullcontext()
         self.wire = WIRE_DTYPES[encoding]
         self.agent, self.nbrs = core.agent, core.neighbours
-        self.ports = AgentPorts.of(fleet, self.agent, self.nbrs)
+        self.rounds, self.clock = timing.rounds, timing.clock
+        self.ports = AgentPorts.of(fleet, self.agent, self.nbrs, self.rounds is not None)
         # n: entries of s_i, so of every ADMM packet
         self.decoder = Decoder(core.cfg.n_q, core.problem.layout.n, n_x)
         self.drops = DropCounter(logging.getLogger(f"flotilla.agent.{self.agent}"))
@@ -193,6 +204,9 @@ class AgentNode(Node):
             check(bus, self.hello)  # a duplicate of a running fleet's agent stops here
         self.health = Health(bus, fleet, "agent", self.agent, self.nbrs, self.drops)
         stack.callback(self.health.close)
+        if self.rounds is not None:
+            self.epoch = FleetEpoch(bus, fleet, "agent", self.agent, self.clock, self.drops)
+            stack.callback(self.epoch.close)
         on_admm: Callback = self._on_admm
         if self.emulation is not None and self.timing.realtime:
             emulator = LinkEmulator(
@@ -242,7 +256,15 @@ class AgentNode(Node):
                 self.drops.count("emulated-loss", f"{key}: lost or later than the round")
                 self.barrier.offer(msg.sender, msg.step, msg.round, None)
                 return
-            self.health.heard(msg.sender)
+            lag = self.clock.lag(msg.sent)
+            self.health.heard(msg.sender, lag)
+            if self.rounds is not None and lag > self.rounds.bound():
+                self.drops.count(
+                    "clock",
+                    f"{key}: step {msg.step} came {lag * 1e3:.1f} ms after it was sent, past "
+                    f"the {self.rounds.bound() * 1e3:.1f} ms a step's exchange allows: its "
+                    "clock or the link is off",
+                )
             self.barrier.offer(msg.sender, msg.step, msg.round, msg.w)
 
     def _on_mission(self, key: str, payload: bytes) -> None:
@@ -304,7 +326,8 @@ class AgentNode(Node):
         # restarted plant (sim.plant.process resumes from its journal).
         self.inbox.plant_gone(self.timing.plant_timeout if self.timing.realtime else 0.0)
         if self.timing.realtime:
-            log.warning("agent %d: the plant has gone; waiting for it", self.agent)
+            source = f"vehicle {self.agent}" if self.rounds else "the plant"
+            log.warning("agent %d: %s has gone; waiting for it", self.agent, source)
 
     def _log_drops(self) -> None:
         if self.drops.total():
@@ -316,7 +339,8 @@ class AgentNode(Node):
         """The exit status: 0, 3 when the plant or a neighbour never came, 4 when the
         plant went away before its last step."""
         agent, timing = self.agent, self.timing
-        expected = {keys.member("plant", 0), *(keys.member("agent", j) for j in self.nbrs)}
+        source = keys.member("vehicle", agent) if self.rounds else keys.member("plant", 0)
+        expected = {source, *(keys.member("agent", j) for j in self.nbrs)}
         waiting = partial(log.info, "agent %d: %s", agent)
         met = partial(check, self.bus, self.hello) if self.hello is not None else None
         if not self.members.wait_for(expected, timing.startup_timeout, waiting, met=met):
@@ -325,6 +349,9 @@ class AgentNode(Node):
             return 3
         if self.hello is not None:
             check(self.bus, self.hello)
+        if self.rounds is not None:
+            epoch = self.epoch.agree(self.rounds.lead)
+            log.info("agent %d: step 0 at %.3f on this clock", agent, epoch)
         roster = Roster(self.members, "agent", self.nbrs, timing.silent_rounds)
         graph = _Graph(self.members, self.core.cfg, agent)
         log.info("agent %d: ready, neighbours %s", agent, self.nbrs)
@@ -433,7 +460,7 @@ class AgentNode(Node):
                 self._command(out.plan)
             spent.sent += self._send(k, r, out, probed)
             t0 = time.perf_counter()
-            arrived = self.barrier.wait(k, r)
+            arrived = self.barrier.wait(k, r, self._until(k))
             got = {j: w for j, w in arrived.items() if w is not None and w is not FORGED}
             forged = {j for j, w in arrived.items() if w is FORGED}
             roster.record(got)
@@ -446,6 +473,13 @@ class AgentNode(Node):
             if mem.rejected:
                 self._rejected(mem, got, roster, k)
         return mem, out, spent
+
+    def _until(self, k: int) -> float | None:
+        """How long step k's round may wait: the barrier's own timeout, or with rounds on
+        clocks what is left of the step's deadline (all of step 0's rounds share one)."""
+        if self.rounds is None:
+            return None
+        return max(0.0, self.rounds.deadline(self.epoch.epoch(), k) - self.clock.now())
 
     def _rejected(self, mem: Memory, got: dict[int, np.ndarray], roster: Roster, k: int) -> None:
         """Count the implausible packets; stop waiting for a neighbour that lied too often."""
@@ -484,13 +518,12 @@ class AgentNode(Node):
         for j, w in out.outbox.items():
             if liar is not None:
                 w = liar.packet(j, w, t)
-            packet = encode(AdmmMsg(k, r, sender, j, w), self.wire)
+            packet = encode(AdmmMsg(k, r, sender, j, w, self.clock.stamp()), self.wire)
             self.bus.publish(self.ports.admm_out[j], packet)
             sent += len(packet)
         for j in probed:
-            probe = encode(
-                AdmmMsg(k, r, self.agent, j, self.core.cfg.admm.rho * out.memory.S), self.wire
-            )
+            w = self.core.cfg.admm.rho * out.memory.S
+            probe = encode(AdmmMsg(k, r, self.agent, j, w, self.clock.stamp()), self.wire)
             self.bus.publish(self.ports.admm_out[j], probe)
             sent += len(probe)
         return sent

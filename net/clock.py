@@ -14,6 +14,7 @@ import logging
 import math
 import threading
 import time
+from dataclasses import dataclass
 
 import msgpack
 
@@ -56,12 +57,14 @@ class FleetEpoch:
     """When step 0 begins, as every process of a fleet holds it.
 
     Every process answers `epoch/<role>/<i>` with the epoch it holds and puts it there
-    once it has one. One that starts asks all of them (`agree`): a fleet already under
-    way, or about to start, answers, and it takes the earliest epoch. If nobody answers
-    it proposes its own clock + `lead` and puts that. Two processes that propose at
-    once (each before the other could answer) hear each other's put, and each takes
-    the earlier one as long as its own has not come: the fleet settles on one epoch
-    without a process that decides it for the others."""
+    once it has one. An agent whose neighbours are up asks all of them (`agree`): a
+    fleet already under way, or about to start, answers, and it takes the earliest
+    epoch. If nobody answers it proposes its own clock + `lead` and puts that. Two
+    agents that propose at once (each before the other could answer) hear each other's
+    put, and each takes the earlier one as long as its own has not come: the fleet
+    settles on one epoch without a process that decides it for the others. A vehicle
+    proposes nothing (`follow`): it takes the epoch of the first agent that has one,
+    so that step 0 waits for a neighbourhood that is up, not for a vehicle alone."""
 
     def __init__(
         self, bus: Bus, fleet: str, role: str, i: int, clock: Clock, drops: DropCounter
@@ -71,6 +74,7 @@ class FleetEpoch:
         self._all = keys.epoch_all(fleet)
         self._epoch: float | None = None
         self._lock = threading.Lock()
+        self._held = threading.Event()
         self._subs: list[Subscription] = [
             bus.subscribe(self._all, self._on_epoch),
             bus.declare_queryable(self.key, self._answer),
@@ -93,7 +97,10 @@ class FleetEpoch:
             return
         with self._lock:
             mine = self._epoch
-            if mine is not None and e < mine and self.clock.now() < mine:
+            if mine is None:
+                self._epoch = e
+                self._held.set()
+            elif e < mine and self.clock.now() < mine:
                 log.info("%s: the fleet's epoch is %.3f, not %.3f", self.key, e, mine)
                 self._epoch = e
 
@@ -109,11 +116,29 @@ class FleetEpoch:
             if key != self.key and (e := self._decode(key, payload)) is not None
         ]
         with self._lock:
-            self._epoch = min(heard) if heard else self.clock.now() + lead
-            epoch = self._epoch
-        if not heard:
+            held = [*heard, *([] if self._epoch is None else [self._epoch])]
+            proposed = not held
+            self._epoch = epoch = min(held) if held else self.clock.now() + lead
+            self._held.set()
+        if proposed:
             self.bus.publish(self.key, msgpack.packb(epoch))
         return epoch
+
+    def follow(self, timeout: float) -> float | None:
+        """The fleet's epoch, once a process that has one answers or puts it; None if
+        none did within `timeout` s."""
+        heard = [
+            e
+            for key, payload in self.bus.get(self._all, min(timeout, 1.0))
+            if key != self.key and (e := self._decode(key, payload)) is not None
+        ]
+        with self._lock:
+            if heard:
+                self._epoch = min([*heard, *([] if self._epoch is None else [self._epoch])])
+                self._held.set()
+        if not self._held.wait(timeout):
+            return None
+        return self.epoch()
 
     def epoch(self) -> float:
         """The epoch held now: `agree` first. It may still move earlier until it comes."""
@@ -125,3 +150,31 @@ class FleetEpoch:
     def close(self) -> None:
         for s in self._subs:
             s.undeclare()
+
+
+@dataclass(frozen=True)
+class ClockRounds:
+    """Rounds on clocks (network.timing = "clock"): step k begins at epoch + k·period on
+    each process's own clock, and its command and ADMM packets are due by `fraction` of
+    the period later (docs/design.md, "Rounds on clocks", for the offsets this bears)."""
+
+    period: float  # wall s a step: ΔT / speed
+    fraction: float  # network.realtime_fraction
+    lead: float  # wall s from a fleet's first agreement to its step 0
+    clock: Clock
+
+    def start(self, epoch: float, k: int) -> float:
+        return epoch + k * self.period
+
+    def deadline(self, epoch: float, k: int) -> float:
+        return epoch + (k + self.fraction) * self.period
+
+    def step_at(self, epoch: float, t: float) -> int:
+        """The step under way at time t on this clock (0 before the epoch)."""
+        return max(0, math.floor((t - epoch) / self.period))
+
+    def bound(self) -> float:
+        """The largest delay plus clock offset from a sender whose packet is still in
+        time, for a sender that sends as its step begins: the rest of the step is the
+        solve's."""
+        return self.fraction * self.period

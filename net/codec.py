@@ -24,6 +24,7 @@ from net.messages import (
     MetricsMsg,
     StateMsg,
     StatusMsg,
+    TraceMsg,
 )
 from net.rejected import Rejected
 
@@ -131,7 +132,25 @@ _STATUS = _Schema(
     (_Field("step", "k", int), _Field("vehicle", "i", int), _Field("holding", "h", bool)),
     ("vehicle",),
 )
-_BY_CLASS = {s.cls: s for s in (_STATE, _ADMM, _CMD, _METRICS, _STATUS)}
+_TRACE = _Schema(
+    TraceMsg,
+    "trace",
+    (
+        _Field("step", "k", int),
+        _Field("vehicle", "i", int),
+        _Field("t", "t", _ARRAY),
+        _Field("q", "q", _ARRAY),
+        _Field("u", "u", _ARRAY),
+        _Field("s", "s", _ARRAY),
+        _Field("s_dot", "sd", _ARRAY),
+        _Field("x", "x", _ARRAY),
+        _Field("fallback", "f", bool),
+        _Field("late", "l", bool),
+        _Field("holding", "h", bool),
+    ),
+    ("vehicle",),
+)
+_BY_CLASS = {s.cls: s for s in (_STATE, _ADMM, _CMD, _METRICS, _STATUS, _TRACE)}
 # The last plan an agent hands to a neighbour that rejoins is the command it sent.
 _BY_KIND = {
     keys.Kind.STATE: _STATE,

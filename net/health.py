@@ -19,7 +19,7 @@ import resource
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import msgpack
 import numpy as np
@@ -81,6 +81,9 @@ class HealthMsg:
     truncated: int = 0  # solves that stopped at max_iter
     missed: int = 0  # command deadlines missed (the plant)
     isolated: tuple[int, ...] = ()  # neighbours isolated for sending implausible packets
+    # Each neighbour's last ADMM packet: this clock minus the stamp it was sent with, the
+    # link's delay plus the two clocks' offset (net.clock); None: never heard.
+    lag_ms: dict[int, float | None] = field(default_factory=dict)
 
 
 def _rss_bytes() -> int:
@@ -122,6 +125,7 @@ class Health:
         # Steps of the current period: (solve_ms, barrier_ms, cpu_ms), NaN where unknown.
         self._window: list[tuple[float, float, float]] = []
         self._heard: dict[int, float] = dict.fromkeys(neighbours, math.nan)
+        self._lag: dict[int, float] = dict.fromkeys(neighbours, math.nan)
         self._stop = threading.Event()
         self._failed = False
         # The ends of the last periods: (time, last step, puts and bytes by key) and
@@ -150,9 +154,11 @@ class Health:
         if now >= self._marks[-1][0] + self._period:
             self._marks.append((now, k, self._bus.sent()))
 
-    def heard(self, j: int) -> None:
+    def heard(self, j: int, lag: float = math.nan) -> None:
+        """Neighbour j's packet is in, `lag` s after its stamp (net.clock.Clock.lag)."""
         if j in self._heard:
             self._heard[j] = time.monotonic()
+            self._lag[j] = lag
 
     # -- once a period -------------------------------------------------------------------
 
@@ -198,6 +204,7 @@ class Health:
             truncated=self.truncated,
             missed=self.missed,
             isolated=tuple(self.isolated),
+            lag_ms={j: None if math.isnan(v) else v * 1e3 for j, v in self._lag.items()},
         )
 
     def _run(self) -> None:
@@ -234,6 +241,7 @@ def encode(msg: HealthMsg) -> bytes:
             "cp": msg.cpu_ms,
             "rss": msg.rss_bytes,
             "iso": list(msg.isolated),
+            "l": [x for j, lag in sorted(msg.lag_ms.items()) for x in (j, lag)],
             **{c: getattr(msg, c) for c in _COUNTS},
         },
         use_bin_type=True,
@@ -241,7 +249,7 @@ def encode(msg: HealthMsg) -> bytes:
 
 
 _FIELDS = frozenset(
-    {"v", "T", "role", "i", "k", "w", "hz", "r", "h", "sm", "bm", "cp", "rss", "iso"}
+    {"v", "T", "role", "i", "k", "w", "hz", "r", "h", "sm", "bm", "cp", "rss", "iso", "l"}
 )
 _FIELDS |= frozenset(_COUNTS)
 
@@ -253,15 +261,27 @@ def _int(obj: dict, name: str, low: int = 0) -> int:
     return v
 
 
-def _num(v: object, name: str, optional: bool = False) -> float | None:
+def _num(v: object, name: str, optional: bool = False, signed: bool = False) -> float | None:
     if v is None and optional:
         return None
     if type(v) not in (int, float):
         raise Rejected("type", f"{name} must be a number, not {type(v).__name__}")
     x = float(v)
-    if not math.isfinite(x) or x < 0:
+    if not math.isfinite(x) or (x < 0 and not signed):
         raise Rejected("value", f"{name}={x}")
     return x
+
+
+def _by_neighbour(v: object, name: str, signed: bool = False) -> dict[int, float | None]:
+    """[j, value, ...] pairs (map keys must be strings on this wire)."""
+    if type(v) is not list or len(v) % 2:
+        raise Rejected("type", f"{name} must be [j, value, ...]")
+    out = {}
+    for j, x in zip(v[::2], v[1::2], strict=True):
+        if type(j) is not int or j < 0:
+            raise Rejected("type", f"neighbour {j!r} in {name}")
+        out[j] = _num(x, f"{name} of {j}", optional=True, signed=signed)
+    return out
 
 
 def _pair(v: object, name: str) -> tuple[float, float] | None:
@@ -302,14 +322,7 @@ def decode(key: str, payload: bytes) -> HealthMsg:
         if type(r) is not list or len(r) != 3 or type(r[0]) is not int or r[0] < 0:
             raise Rejected("type", f"rate of {kind!r} must be [keys, puts/s, bytes/s]")
         out_rates[kind] = Rate(r[0], _num(r[1], kind), _num(r[2], kind))
-    heard = obj["h"]
-    if type(heard) is not list or len(heard) % 2:
-        raise Rejected("type", "neighbours must be [j, age, ...]")
-    heard_ms = {}
-    for j, age in zip(heard[::2], heard[1::2], strict=True):
-        if type(j) is not int or j < 0:
-            raise Rejected("type", f"neighbour {j!r}")
-        heard_ms[j] = _num(age, f"age of {j}", optional=True)
+    heard_ms = _by_neighbour(obj["h"], "age")
     isolated = obj["iso"]
     if type(isolated) is not list or any(type(j) is not int or j < 0 for j in isolated):
         raise Rejected("type", "isolated must be a list of agent ids")
@@ -327,4 +340,5 @@ def decode(key: str, payload: bytes) -> HealthMsg:
         rss_bytes=_int(obj, "rss"),
         **{c: _int(obj, c) for c in _COUNTS},
         isolated=tuple(isolated),
+        lag_ms=_by_neighbour(obj["l"], "lag", signed=True),
     )

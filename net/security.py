@@ -44,6 +44,10 @@ def agent_user(i: int) -> str:
     return f"agent-{i}"
 
 
+def vehicle_user(i: int) -> str:
+    return f"vehicle-{i}"
+
+
 def users(agents: int) -> list[str]:
     return ["plant", *(agent_user(i) for i in range(agents)), NSB_USER, "observer"]
 

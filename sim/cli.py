@@ -54,6 +54,17 @@ def _mode_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
 
 
+def _clock_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--clock-offset",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="with network.timing = 'clock': run this process's clock S seconds ahead "
+        "(negative: behind), to see what offsets between clocks do (default 0)",
+    )
+
+
 def _net_args(p: argparse.ArgumentParser) -> None:
     """--mode, --connect and --listen, the same for every process."""
     p.add_argument(
@@ -143,7 +154,37 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_args(p)
     p.add_argument("--id", type=int, required=True, help="the agent's index, 0 .. N-1")
     _mode_args(p)
+    _clock_args(p)
     _net_args(p)
+
+    p = sub.add_parser(
+        "vehicle",
+        help="one vehicle as its own process, on its own clock (network.timing = 'clock')",
+        description="Run vehicle I with no plant: from the epoch agreed with the fleet, "
+        "publish its state at the start of every step, fly agent I's command (or its last "
+        "plan when the command is late), publish what it executed for `flotilla record`. "
+        "The scenario's vehicle module simulates it, or --replay plays a recorded run.",
+    )
+    _scenario_args(p)
+    p.add_argument("--id", type=int, required=True, help="the vehicle's index, 0 .. N-1")
+    p.add_argument(
+        "--speed", type=float, help="simulated seconds per wall-clock second (default 1)"
+    )
+    p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    _clock_args(p)
+    _net_args(p)
+    p.add_argument("--out", type=Path, help="folder for its journal (vehicle-I/journal.msgpack)")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="go on from the journal this vehicle's process left in --out",
+    )
+    p.add_argument(
+        "--replay",
+        type=Path,
+        metavar="JOURNAL",
+        help="play vehicle I of a recorded run (a journal.msgpack) instead of simulating it",
+    )
 
     p = sub.add_parser(
         "nsb",
@@ -466,7 +507,9 @@ def _bus(scn, own: int | None, args: argparse.Namespace):
     except ValueError as e:
         raise ScenarioError(f"network: {e}") from None
     settings = preflight.Settings.of(scn, args.listen, args.connect)
-    return preflight.open_bus(cfg, settings, preflight.owner(own, scn.control.kind == "nsb"))
+    clocked = scn.vehicles if scn.network.timing == "clock" else 0
+    who = preflight.owner(own, scn.control.kind == "nsb", clocked)
+    return preflight.open_bus(cfg, settings, who)
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
@@ -483,9 +526,14 @@ def cmd_agent(args: argparse.Namespace) -> int:
     if not 0 <= args.id < scn.vehicles:
         raise ScenarioError(f"--id: must lie in 0 .. {scn.vehicles - 1}, got {args.id}")
     steps = _steps(scn, args.duration)
+    if scn.network.timing == "clock" and not args.realtime:
+        raise StartupError(
+            "network.timing = 'clock': every process runs on its clock, so the agent too",
+            "add --realtime (and the fleet's --speed)",
+        )
     realtime = bool(args.realtime)
     speed = _speed(args)
-    timing = agent_timing(scn, realtime, speed)
+    timing = agent_timing(scn, realtime, speed, args.clock_offset)
     me = hello(scn, "agent", args.id, realtime, speed, steps * scn.horizon.dt)
     _logging()
     bus = _bus(scn, 1 + args.id, args)
@@ -494,6 +542,66 @@ def cmd_agent(args: argparse.Namespace) -> int:
         return run_scenario_agent(scn, core, bus, steps, timing, hello=me)
     finally:
         bus.close()
+
+
+def cmd_vehicle(args: argparse.Namespace) -> int:
+    import signal
+
+    from sim.fleet.handshake import hello
+    from sim.fleet.netcfg import clock_rounds, vehicle_endpoint
+    from sim.onboard.process import run_vehicle
+    from sim.plant.process import STOPPED, StoppedError
+
+    scn = load(args.scenario, args.overrides)
+    if scn.network.timing != "clock":
+        raise ScenarioError(
+            f"network.timing = {scn.network.timing!r}: the plant simulates every vehicle; "
+            "a vehicle process needs --set network.timing=clock"
+        )
+    if scn.control.kind == "nsb":
+        raise ScenarioError("controller.kind = 'nsb': the NSB process needs the plant")
+    if not 0 <= args.id < scn.vehicles:
+        raise ScenarioError(f"--id: must lie in 0 .. {scn.vehicles - 1}, got {args.id}")
+    if args.speed is not None and not (math.isfinite(args.speed) and args.speed > 0):
+        raise StartupError(f"--speed {args.speed}: must be positive", "give e.g. --speed 10")
+    speed = args.speed or 1.0
+    steps = _steps(scn, args.duration)
+    rounds = clock_rounds(scn, speed, args.clock_offset)
+    vehicle = _onboard(scn, args.id, args.replay)
+    me = hello(scn, "vehicle", args.id, True, speed, steps * scn.horizon.dt)
+    _logging()
+    bus = _bus(scn, vehicle_endpoint(scn, args.id), args)
+
+    def stop(signum: int, frame) -> None:
+        signal.signal(signum, signal.SIG_IGN)
+        raise StoppedError(f"stopped by {signal.Signals(signum).name}")
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, stop)
+    try:
+        return run_vehicle(scn, vehicle, args.id, bus, steps, rounds, args.out, args.resume, me)
+    except StoppedError as e:  # every step done is in the journal already
+        print(f"flotilla vehicle {args.id}: {e}")
+        return STOPPED
+    finally:
+        bus.close()
+
+
+def _onboard(scn, i: int, replay: Path | None):
+    """The vehicle the process stands for: simulated, or a recorded run played back."""
+    from sim.onboard.simulated import SimulatedVehicle
+
+    simulated = SimulatedVehicle(scn, i)
+    if replay is None:
+        return simulated
+    from sim.onboard.replay import ReplayedVehicle
+
+    try:
+        return ReplayedVehicle(replay, i, simulated.X[0])
+    except (OSError, ValueError) as e:
+        raise StartupError(
+            f"--replay {replay}: {e}", "give a journal.msgpack of this scenario"
+        ) from None
 
 
 def cmd_nsb(args: argparse.Namespace) -> int:
@@ -1182,6 +1290,7 @@ def main(argv: list[str] | None = None) -> int:
         "simulate": cmd_simulate,
         "compare": cmd_compare,
         "agent": cmd_agent,
+        "vehicle": cmd_vehicle,
         "plant": cmd_plant,
         "nsb": cmd_nsb,
         "report": cmd_report,

@@ -51,11 +51,13 @@ class Settings:
         )
 
 
-def owner(own: int | None, nsb: bool = False) -> str:
+def owner(own: int | None, nsb: bool = False, vehicles: int = 0) -> str:
     """Who a session is, by its index in `sim.fleet.netcfg.endpoints` (`nsb`: of a fleet
-    that the NSB process commands)."""
+    that the NSB process commands; `vehicles`: of a fleet of that many vehicle processes)."""
     if own is None or own == 0:
         return "a watcher" if own is None else "the plant"
+    if vehicles and own > vehicles:
+        return f"vehicle {own - 1 - vehicles}"
     return "the NSB process" if nsb else f"agent {own - 1}"
 
 

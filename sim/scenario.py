@@ -124,6 +124,11 @@ class NetworkConfig:
     # The ADMM packets' coefficients on the wire: f64, or f32 for slow links (an acoustic
     # modem): 85 bytes a packet instead of 137, and s agrees to float32's 1e-7 relative.
     encoding: str = "f64"
+    # Who starts the steps: "plant" (the plant process, in lockstep or on its clock) or
+    # "clock" (every process on its own clock from an epoch agreed over Zenoh, one
+    # process per vehicle: `flotilla vehicle`, `flotilla launch --vehicles`).
+    timing: str = "plant"
+    clock_lead: float = 3.0  # wall s from a fleet's first agreement on the epoch to its step 0
 
 
 @dataclass(frozen=True)
@@ -698,6 +703,8 @@ def check(s: Scenario) -> None:
     need(net.lockstep_timeout > 0, "network.lockstep_timeout", "must be positive")
     need(0 < net.realtime_fraction < 1, "network.realtime_fraction", "must lie in (0, 1)")
     need(net.encoding in WIRE_DTYPES, "network.encoding", f"must be one of {sorted(WIRE_DTYPES)}")
+    need(net.timing in ("plant", "clock"), "network.timing", "must be 'plant' or 'clock'")
+    need(net.clock_lead > 0, "network.clock_lead", "must be positive")
     need(net.startup_timeout > 0, "network.startup_timeout", "must be positive")
     need(net.silent_rounds >= 1, "network.silent_rounds", "must be at least 1")
     need(net.suspect_rounds >= 1, "network.suspect_rounds", "must be at least 1")

@@ -11,8 +11,9 @@ from agents.emulation import LinkEmulation
 from agents.faults import liars
 from agents.process import AgentTiming, run_agent
 from net.bus import Bus
+from net.clock import Clock, ClockRounds
 from net.hello import Hello
-from net.security import NSB_USER, agent_user, fleet_acl, read_credentials
+from net.security import NSB_USER, agent_user, fleet_acl, read_credentials, vehicle_user
 from net.session import ZenohConfig
 from sim.fleet.initial import starting_plans
 from sim.scenario import Scenario
@@ -20,10 +21,17 @@ from sim.scenario import Scenario
 
 def endpoints(scn: Scenario) -> list[str]:
     """Peer mode's listening endpoints: the plant's first, then agent i's, or the one
-    NSB process's (`controller.kind = "nsb"`)."""
+    NSB process's (`controller.kind = "nsb"`); with rounds on clocks, vehicle i's after
+    them (the plant's is then nobody's, and nobody connects to it)."""
     net = scn.network
     controllers = 1 if scn.control.kind == "nsb" else scn.vehicles
-    return [f"tcp/{net.host}:{net.port + k}" for k in range(controllers + 1)]
+    vehicles = scn.vehicles if net.timing == "clock" else 0
+    return [f"tcp/{net.host}:{net.port + k}" for k in range(controllers + vehicles + 1)]
+
+
+def vehicle_endpoint(scn: Scenario, i: int) -> int:
+    """Vehicle i's index in `endpoints`, as `zenoh_config` takes it."""
+    return 1 + scn.vehicles + i
 
 
 def user(scn: Scenario, own: int | None) -> str:
@@ -32,6 +40,8 @@ def user(scn: Scenario, own: int | None) -> str:
         return "observer"
     if own == 0:
         return "plant"
+    if own > scn.vehicles:
+        return vehicle_user(own - 1 - scn.vehicles)
     return NSB_USER if scn.control.kind == "nsb" else agent_user(own - 1)
 
 
@@ -60,7 +70,8 @@ def zenoh_config(
     eps = endpoints(scn)
     mine = [eps[own]] if own is not None else [f"tcp/{net.host}:0"]
     listen = list(listen or mine)
-    connect = list(connect or [e for e in eps if e not in listen] + net.connect)
+    listened = eps[1:] if net.timing == "clock" else eps
+    connect = list(connect or [e for e in listened if e not in listen] + net.connect)
     return ZenohConfig("peer", listen=listen, connect=connect)
 
 
@@ -86,9 +97,23 @@ def router_config(scn: Scenario | None, listen: list[str], connect: list[str]) -
     return cfg
 
 
-def agent_timing(scn: Scenario, realtime: bool, speed: float = 1.0) -> AgentTiming:
-    """How an agent waits: a long lockstep timeout, or a fraction of the scaled step."""
+def clock_rounds(scn: Scenario, speed: float, offset: float = 0.0) -> ClockRounds | None:
+    """Rounds on clocks at `speed`, on this process's clock shifted by `offset` s; None
+    where the plant starts the steps (network.timing)."""
+    net = scn.network
+    if net.timing != "clock":
+        return None
+    period = scn.horizon.dt / speed
+    return ClockRounds(period, net.realtime_fraction, net.clock_lead, Clock(offset))
+
+
+def agent_timing(
+    scn: Scenario, realtime: bool, speed: float = 1.0, clock_offset: float = 0.0
+) -> AgentTiming:
+    """How an agent waits: a long lockstep timeout, or a fraction of the scaled step;
+    with rounds on clocks, until each step's deadline on its clock."""
     net, dt = scn.network, scn.horizon.dt
+    rounds = clock_rounds(scn, speed, clock_offset) if realtime else None
     return AgentTiming(
         realtime=realtime,
         barrier_timeout=net.realtime_fraction * dt / speed if realtime else net.lockstep_timeout,
@@ -96,6 +121,8 @@ def agent_timing(scn: Scenario, realtime: bool, speed: float = 1.0) -> AgentTimi
         time_scale=1.0 / speed,
         plant_timeout=net.plant_timeout,
         silent_rounds=net.silent_rounds,
+        rounds=rounds,
+        clock=rounds.clock if rounds else Clock(),
     )
 
 

@@ -9,6 +9,7 @@ RK4 substeps of a step run as one compiled function (sim.plant.stepper).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,20 +32,26 @@ class Samples:
 
 
 class PlantCore:
-    """Pure plant dynamics: (states, t, plans) -> (states after ΔT, samples)."""
+    """Pure plant dynamics: (states, t, plans) -> (states after ΔT, samples).
 
-    def __init__(self, scn: Scenario) -> None:
+    Of the whole fleet, or of `members` only (a vehicle process simulates its own): the
+    rows of every array are then those vehicles', in that order."""
+
+    def __init__(self, scn: Scenario, members: Sequence[int] | None = None) -> None:
         self.scn = scn
         h = scn.horizon
         self.basis = command_basis(h, scn.run.vehicle)  # the spline every command carries
         self.dt, self.n_sub = h.dt, scn.substeps
         self.h = self.dt / self.n_sub
         self.vehicle = plant_vehicle(scn)
+        self.members = list(range(scn.vehicles)) if members is None else list(members)
+        self._whole = len(self.members) == scn.vehicles
+        self._fleet_X = self.vehicle.initial_states()
         self._stage_maps: dict[int, np.ndarray] = {}
-        self.stepper = self.vehicle.stepper(scn.vehicles, self.n_sub, self.h)
+        self.stepper = self.vehicle.stepper(len(self.members), self.n_sub, self.h)
 
     def initial_states(self) -> np.ndarray:
-        return self.vehicle.initial_states()
+        return self._fleet_X[self.members].copy()
 
     def controlled_point(self, X: np.ndarray) -> np.ndarray:
         return self.vehicle.controlled_point(X)
@@ -52,7 +59,14 @@ class PlantCore:
     def measure(self, X: np.ndarray, t: float) -> np.ndarray:
         """The states the vehicles report at t, what their agents plan from: the truth,
         or a navigation solution (sim.vehicles); call once per step, in order."""
-        return self.vehicle.measure(X, t)
+        if self._whole:
+            return self.vehicle.measure(X, t)
+        # The navigation draws its noise for the whole fleet, row by row: the members'
+        # rows among the others' initial states give each member the noise it has in
+        # the plant's run.
+        fleet = self._fleet_X.copy()
+        fleet[self.members] = X
+        return self.vehicle.measure(fleet, t)[self.members]
 
     def _maps(self, offset_steps: int) -> np.ndarray:
         """Basis values and derivatives at the RK4 stage times of a step that starts

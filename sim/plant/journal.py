@@ -15,6 +15,7 @@ a damaged file ends the replay where the damage starts, it does not crash the pl
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
@@ -180,3 +181,20 @@ def header_of(path: Path) -> dict | None:
         return None
     run = first.get("run") if isinstance(first, dict) else None
     return run if isinstance(run, dict) else None
+
+
+def executed(path: Path) -> Iterator[tuple[int, np.ndarray, Samples]]:
+    """Every whole step of a journal in order: (k, the states after it, its samples), for
+    a replay (sim.onboard.replay); it stops where the file is torn or damaged."""
+    with path.open("rb") as f:
+        unpacker = msgpack.Unpacker(
+            f, object_hook=_hook, raw=False, strict_map_key=True, max_buffer_size=64 << 20
+        )
+        try:
+            next(unpacker)  # the header
+            for rec in unpacker:
+                yield rec["k"], rec["X"], Samples(**rec["samples"])
+        except StopIteration:
+            return
+        except (ValueError, KeyError, TypeError) as e:
+            log.warning("%s is damaged after step %s (%s)", path, rec.get("k", "?"), e)
