@@ -173,6 +173,7 @@ class AgentNode(Node):
         self.wire = WIRE_DTYPES[encoding]
         self.agent, self.nbrs = core.agent, core.neighbours
         self.rounds, self.clock = timing.rounds, timing.clock
+        self._epoch: float | None = None  # with rounds on clocks, once agreed
         self.ports = AgentPorts.of(fleet, self.agent, self.nbrs, self.rounds is not None)
         # n: entries of s_i, so of every ADMM packet
         self.decoder = Decoder(core.cfg.n_q, core.problem.layout.n, n_x)
@@ -349,9 +350,6 @@ class AgentNode(Node):
             return 3
         if self.hello is not None:
             check(self.bus, self.hello)
-        if self.rounds is not None:
-            epoch = self.epoch.agree(self.rounds.lead)
-            log.info("agent %d: step 0 at %.3f on this clock", agent, epoch)
         roster = Roster(self.members, "agent", self.nbrs, timing.silent_rounds)
         graph = _Graph(self.members, self.core.cfg, agent)
         log.info("agent %d: ready, neighbours %s", agent, self.nbrs)
@@ -382,7 +380,10 @@ class AgentNode(Node):
             # tells it nothing it could use against the fleet.
             probed |= self._isolated
             mem = self._memory(mem, msg, last, change, roster)
+            if msg.step > 0:
+                self._agree()  # one that joins a fleet under way, before its rounds
             mem, out, spent = self._rounds(mem, msg, last < 0, probed, roster)
+            self._agree()  # after step 0's rounds, which are not on the clock
             cpu, since = time.process_time(), cpu
             self._metrics = MetricsMsg(
                 msg.step,
@@ -474,11 +475,25 @@ class AgentNode(Node):
                 self._rejected(mem, got, roster, k)
         return mem, out, spent
 
+    def _agree(self) -> None:
+        """With rounds on clocks, the fleet's epoch, once (net.clock.FleetEpoch)."""
+        if self.rounds is not None and self._epoch is None:
+            self._epoch = self.epoch.agree(self.rounds.lead)
+            log.info(
+                "agent %d: step 1 at %.3f on this clock",
+                self.agent,
+                self._epoch + self.rounds.period,
+            )
+
     def _until(self, k: int) -> float | None:
         """How long step k's round may wait: the barrier's own timeout, or with rounds on
-        clocks what is left of the step's deadline (all of step 0's rounds share one)."""
+        clocks what is left of the step's deadline. Step 0's K_init rounds (Algorithm 1's
+        initialisation) come before the clock: the fleet agrees on its epoch after them,
+        so they wait as the processes wait for each other at the start."""
         if self.rounds is None:
             return None
+        if self._epoch is None:
+            return self.timing.startup_timeout
         return max(0.0, self.rounds.deadline(self.epoch.epoch(), k) - self.clock.now())
 
     def _rejected(self, mem: Memory, got: dict[int, np.ndarray], roster: Roster, k: int) -> None:

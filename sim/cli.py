@@ -167,10 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _scenario_args(p)
     p.add_argument("--id", type=int, required=True, help="the vehicle's index, 0 .. N-1")
-    p.add_argument(
-        "--speed", type=float, help="simulated seconds per wall-clock second (default 1)"
-    )
-    p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    _mode_args(p)
     _clock_args(p)
     _net_args(p)
     p.add_argument("--out", type=Path, help="folder for its journal (vehicle-I/journal.msgpack)")
@@ -298,6 +295,19 @@ def build_parser() -> argparse.ArgumentParser:
     _bind_arg(p)
     p.add_argument(
         "--save", type=Path, metavar="FILE.rrd", help="also start a logger that writes a recording"
+    )
+    p.add_argument(
+        "--vehicles",
+        action="store_true",
+        help="no plant: one `flotilla vehicle` process per vehicle, rounds on clocks "
+        "(network.timing = 'clock', real time), and `flotilla record` writing the run's files",
+    )
+    p.add_argument(
+        "--clock-spread",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="with --vehicles: offset the processes' clocks evenly over [-S, S] seconds",
     )
 
     p = sub.add_parser(
@@ -562,9 +572,10 @@ def cmd_vehicle(args: argparse.Namespace) -> int:
         raise ScenarioError("controller.kind = 'nsb': the NSB process needs the plant")
     if not 0 <= args.id < scn.vehicles:
         raise ScenarioError(f"--id: must lie in 0 .. {scn.vehicles - 1}, got {args.id}")
-    if args.speed is not None and not (math.isfinite(args.speed) and args.speed > 0):
-        raise StartupError(f"--speed {args.speed}: must be positive", "give e.g. --speed 10")
-    speed = args.speed or 1.0
+    if args.lockstep:
+        raise StartupError("a vehicle process runs on its clock", "drop --lockstep")
+    args.realtime = True
+    speed = _speed(args)
     steps = _steps(scn, args.duration)
     rounds = clock_rounds(scn, speed, args.clock_offset)
     vehicle = _onboard(scn, args.id, args.replay)
@@ -776,6 +787,13 @@ def cmd_launch(args: argparse.Namespace) -> int:
     from sim.preflight import check_fleet
     from sim.watch.logger import Sinks, check_ports
 
+    if args.vehicles:
+        if args.lockstep:
+            raise StartupError("--vehicles runs every process on its clock", "drop --lockstep")
+        args.realtime = True
+        args.overrides = [*args.overrides, "network.timing=clock"]
+    elif args.clock_spread:
+        raise StartupError("--clock-spread offsets the clocks of --vehicles", "add --vehicles")
     scn = load(args.scenario, args.overrides)
     steps = _steps(scn, args.duration)
     args.speed = _speed(args)
@@ -788,11 +806,17 @@ def cmd_launch(args: argparse.Namespace) -> int:
         *(["--web", "--bind", stream] if args.web else []),
         *(["--save", str(args.save)] if args.save else []),
     ]
+    extra = {
+        "plant": ["--out", str(out), *(["--report", str(args.report)] if args.report else [])],
+        "vehicle": ["--out", str(out)],
+        "record": ["--out", str(out)],
+    }
     return launch(
         scn,
         _cli_args(args, steps * scn.horizon.dt),
-        {"plant": ["--out", str(out), *(["--report", str(args.report)] if args.report else [])]},
+        extra,
         logger=logger or None,
+        clock_spread=args.clock_spread if args.vehicles else None,
     )
 
 

@@ -128,7 +128,7 @@ class NetworkConfig:
     # "clock" (every process on its own clock from an epoch agreed over Zenoh, one
     # process per vehicle: `flotilla vehicle`, `flotilla launch --vehicles`).
     timing: str = "plant"
-    clock_lead: float = 3.0  # wall s from a fleet's first agreement on the epoch to its step 0
+    clock_lead: float = 1.0  # wall s from the fleet's first proposed epoch to its step 0
 
 
 @dataclass(frozen=True)

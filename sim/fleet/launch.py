@@ -21,6 +21,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from net import keys
 from net.bus import ZenohBus
 from net.membership import Membership
@@ -64,18 +66,24 @@ def launch(
     extra: dict[str, Sequence[str]] | None = None,
     out=sys.stdout,
     logger: Sequence[str] | None = None,
+    clock_spread: float | None = None,
 ) -> int:
     """Start `flotilla plant` and `flotilla agent --id i` (or `flotilla nsb`, where
     `controller.kind = "nsb"`) with the same scenario arguments `cli_args`; `extra` adds
-    arguments per role ("plant", "agent", "nsb"). With
+    arguments per role ("plant", "agent", "nsb", "vehicle", "record"). With
     `logger`, start `flotilla logger` with those extra arguments first; the run never
-    depends on it."""
+    depends on it. With `clock_spread` (rounds on clocks, network.timing = "clock"),
+    no plant: `flotilla record` first, then `flotilla vehicle --id i` and the agents,
+    their clocks offset evenly over [-clock_spread, clock_spread] s."""
     extra = extra or {}
     base = [sys.executable, "-m", "sim.cli"]
-    specs = [("plant", [*base, "plant", *cli_args, *extra.get("plant", ())])]
+    if clock_spread is not None:
+        specs = _clocked(scn, base, cli_args, extra, clock_spread)
+    else:
+        specs = [("plant", [*base, "plant", *cli_args, *extra.get("plant", ())])]
     if scn.control.kind == "nsb":
         specs.append(("nsb", [*base, "nsb", *cli_args, *extra.get("nsb", ())]))
-    else:
+    elif clock_spread is None:
         specs += [
             (f"agent {i}", [*base, "agent", *cli_args, "--id", str(i), *extra.get("agent", ())])
             for i in range(scn.vehicles)
@@ -98,6 +106,9 @@ def launch(
             child = Child(name, _popen(cmd))
             children.append(child)
             threading.Thread(target=_pump, args=(child, out), daemon=True).start()
+            if name == _OBSERVER:
+                # It writes the run's files: the vehicles' first traces must find it.
+                _wait_for(scn, {keys.member("observer", 0)}, [child], stop)
         pids = ", ".join(f"{c.name}={c.proc.pid}" for c in [*watching, *children])
         out.write(f"flotilla launch: started {pids}\n")
         _report_ready(scn, children, stop, out)
@@ -111,6 +122,27 @@ def launch(
         stop_processes([c.proc for c in watching])
         for s, h in old.items():
             signal.signal(s, h)
+
+
+_OBSERVER = "record"
+
+
+def _clocked(
+    scn: Scenario,
+    base: list[str],
+    cli_args: Sequence[str],
+    extra: dict[str, Sequence[str]],
+    spread: float,
+) -> list[tuple[str, list[str]]]:
+    """The observer, then vehicle i and agent i for every i, with their clock offsets."""
+    n = scn.vehicles
+    offsets = np.linspace(-spread, spread, 2 * n) if n > 0 else np.zeros(0)
+    specs = [(_OBSERVER, [*base, "record", *cli_args, *extra.get("record", ())])]
+    for i in range(n):
+        for role, off in (("vehicle", offsets[2 * i]), ("agent", offsets[2 * i + 1])):
+            own = ["--id", str(i), "--clock-offset", repr(float(off))]
+            specs.append((f"{role} {i}", [*base, role, *cli_args, *own, *extra.get(role, ())]))
+    return specs
 
 
 # Seconds a stopped plant has to write the outputs of the steps done (summary, arrays
@@ -171,24 +203,39 @@ def _let_finish(watching: list[Child], timeout: float = 15.0) -> None:
 
 def _report_ready(scn: Scenario, children: list[Child], stop: threading.Event, out) -> None:
     """Readiness from the processes' liveliness tokens, not from sleeping."""
+    if scn.network.timing == "clock":
+        sources = {keys.member("vehicle", i) for i in range(scn.vehicles)}
+        sources.add(keys.member("observer", 0))
+    else:
+        sources = {keys.member("plant", 0)}
+    expected = sources | set(commanders(scn).values())
+    t0 = time.monotonic()
+    if _wait_for(scn, expected, children, stop):
+        out.write(
+            f"flotilla launch: all {len(expected)} processes ready after "
+            f"{time.monotonic() - t0:.1f} s\n"
+        )
+
+
+def _wait_for(
+    scn: Scenario, expected: set[str], children: list[Child], stop: threading.Event
+) -> bool:
+    """Until every one of `expected` has its token, while the children run."""
     bus = ZenohBus.open(zenoh_config(scn, None))
     members = Membership(bus, keys.prefix(scn.run.fleet))
-    expected = {keys.member("plant", 0)} | set(commanders(scn).values())
-    t0 = time.monotonic()
     try:
         while not stop.is_set() and all(c.proc.poll() is None for c in children):
             if members.wait_for(expected, 0.2):
-                out.write(
-                    f"flotilla launch: all {len(expected)} processes ready after "
-                    f"{time.monotonic() - t0:.1f} s\n"
-                )
-                return
+                return True
+        return False
     finally:
         members.close()
         bus.close()
 
 
 def _supervise(children: list[Child], stop: threading.Event, received: list[int], out) -> int:
+    # What ends the run when it is done: the plant, or the observer that records a fleet
+    # of vehicle processes (it is first of them too).
     plant = children[0]
     while not stop.is_set():
         for c in children:

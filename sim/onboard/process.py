@@ -152,34 +152,31 @@ class VehicleNode(Node):
         if not self.members.wait_for({agent}, wait, say, met=met) and not resumed:
             log.error("vehicle %d: gave up waiting for %s", i, agent)
             return 3
-        epoch = self.epoch.follow(self.scn.network.startup_timeout)
-        if epoch is None:
-            log.error("vehicle %d: no agent of the fleet has an epoch", i)
-            return 3
         record = journal.Journal(self._journal, self._header, at) if self._journal else None
         if record is not None:
             self._stack.callback(record.close)
+        k, plan = 0, None
         if resumed is not None:
             k, plan = resumed.step, resumed.plans[0]
             self.vehicle.restore(resumed.X[0])
             log.info("vehicle %d: resuming at step %d from %s", i, k, self._journal)
-        else:
-            k, plan = 0, None
-        now = rounds.step_at(epoch, self.clock.now())
-        if k < now and plan is not None:
-            log.warning(
-                "vehicle %d: the fleet is at step %d; flying steps %d to %d", i, now, k, now - 1
-            )
-            plan = self._catch_up(k, min(now, self.steps), plan, record)
-            k = now
-        log.info(
-            "vehicle %d: step %d at %.3f on this clock, %d steps",
-            i,
-            k,
-            rounds.start(epoch, k),
-            self.steps,
-        )
+        # A fleet under way answers with its epoch at once; one that starts has none yet.
+        epoch = self.epoch.follow(1.0)
         try:
+            if epoch is None and k == 0:
+                plan = self._initial_step(record)
+                k, epoch = 1, self.epoch.epoch() if plan is not None else None
+            if epoch is None:
+                log.error("vehicle %d: no agent of the fleet came to an epoch", i)
+                return 3
+            now = rounds.step_at(epoch, self.clock.now())
+            if k < now:
+                log.warning(
+                    "vehicle %d: the fleet is at step %d; flying %d to %d", i, now, k, now - 1
+                )
+                plan = self._catch_up(k, min(now, self.steps), plan, record)
+                k = now
+            log.info("vehicle %d: step %d at %.3f on this clock", i, k, rounds.start(epoch, k))
             self._steps(k, plan, record)
             end = self.steps
         except VehicleEndedError as e:
@@ -190,6 +187,22 @@ class VehicleNode(Node):
             self.ports.state, encode(StateMsg(self.steps, end * self.dt, i, self._last_x))
         )
         return 0
+
+    def _initial_step(self, record: journal.Journal | None) -> Plan | None:
+        """Step 0 of a fleet that starts: its state at once, and cmd(0) as soon as the
+        agents' K_init initial rounds give it, for as long as processes wait for each
+        other at the start; the epoch comes from the agents after those rounds. None
+        if it never does."""
+        timeout = self.scn.network.startup_timeout
+        x = self._last_x = self.vehicle.read_state(0, 0.0)
+        self.bus.publish(self.ports.state, encode(StateMsg(0, 0.0, self.i, x)))
+        got = self.cmds.wait(0, 0, timeout)
+        if self.epoch.follow(timeout) is None:
+            return None
+        plan = msg_to_plan(got[self.i]) if self.i in got else self._still(x, 0.0)
+        self._hold(0, self.i not in got)
+        self._record(0, plan, self.vehicle.fly(plan, 0, 0.0), self.i not in got, record)
+        return plan
 
     def _resumed(self) -> tuple[journal.Resumed | None, int | None]:
         if not (self._resume and self._journal):
@@ -250,12 +263,15 @@ class VehicleNode(Node):
         if holding:
             self.bus.publish(self.ports.status, encode(StatusMsg(k, self.i, True)))
 
-    def _catch_up(self, k0: int, k1: int, plan: Plan, record: journal.Journal | None) -> Plan:
+    def _catch_up(
+        self, k0: int, k1: int, plan: Plan | None, record: journal.Journal | None
+    ) -> Plan:
         """Steps k0 to k1 − 1, missed while the process was down: the last plan, then the
         vehicle's safe manoeuvre, as the vehicle flew them with no process to command it."""
         for k in range(k0, k1):
             t = k * self.dt
-            x = self.vehicle.read_state(k, t)
+            x = self._last_x = self.vehicle.read_state(k, t)
+            plan = plan or self._still(x, t)
             if exhausted(plan, t, self.dt, self.scn.horizon.T):
                 plan = self.vehicle.hold(x, t, plan)
             self._record(k, plan, self.vehicle.fly(plan, k, t), True, record, holding=True)
