@@ -66,6 +66,13 @@ class Top:
         self.fleet, self.N, self.dt = scn.run.fleet, scn.vehicles, scn.horizon.dt
         # The agents, or the one NSB process that commands every vehicle.
         self.controllers = list(dict.fromkeys(commanders(scn).values()))
+        # What steps the fleet: the plant, or (rounds on clocks) every vehicle's process,
+        # with the observer that records them.
+        if scn.network.timing == "clock":
+            self.sources = [keys.member("vehicle", i) for i in range(self.N)]
+            self.sources.append(keys.member("observer", 0))
+        else:
+            self.sources = [keys.member("plant", 0)]
         self.drops = DropCounter(log)
         self._lock = threading.Lock()
         self._reports: dict[str, tuple[HealthMsg, float]] = {}
@@ -85,7 +92,7 @@ class Top:
 
     def names(self, alive: set[str]) -> list[str]:
         """The fleet's processes, and any logger seen."""
-        names = [keys.member("plant", 0), *self.controllers]
+        names = [*self.sources, *self.controllers]
         with self._lock:
             reported = set(self._reports)
         self._seen |= {n for n in alive | reported if n.startswith("logger/")}
@@ -97,12 +104,14 @@ class Top:
         with self._lock:
             reports = dict(self._reports)
         rows = [_row(n, n in alive, reports.get(n), now) for n in self.names(alive)]
-        plant = reports.get(keys.member("plant", 0))
+        # The fleet's step: the plant's, or the furthest vehicle's.
+        steppers = [reports[n][0] for n in self.sources[: self.N] if n in reports]
+        lead = max(steppers, key=lambda m: m.step, default=None)
         return {
             "time": time.time(),
             "fleet": self.fleet,
-            "step": plant[0].step if plant else None,
-            "step_rate_hz": plant[0].step_hz if plant else None,
+            "step": lead.step if lead else None,
+            "step_rate_hz": lead.step_hz if lead else None,
             "processes": rows,
             "dropped_reports": self.drops.total(),
         }
@@ -136,6 +145,8 @@ def _row(name: str, up: bool, report: tuple[HealthMsg, float] | None, now: float
             for kind, r in sorted(msg.rates.items())
         },
         "neighbour_age_ms": {str(j): age for j, age in sorted(msg.heard_ms.items())},
+        # The last packet's delay plus the offset between the two clocks (net.clock).
+        "neighbour_lag_ms": {str(j): lag for j, lag in sorted(msg.lag_ms.items())},
         "solve_ms": _pcts(msg.solve_ms),
         "barrier_ms": _pcts(msg.barrier_ms),
         "cpu_ms_per_step": msg.cpu_ms,
@@ -170,7 +181,7 @@ def render(snap: dict, colour: bool, step_s: float | None = None) -> str:
     lines = [
         head,
         f"{'PROCESS':<10}{'':5}{'STEP':>7}  {'SOLVE p50/p99':>13}  {'BARRIER p50/p99':>15}  "
-        f"{'CPU/STEP':>8}  {'RSS':>6}  {'DROP':>5}  {'TRUNC':>5}  PUBLISHED  NEIGHBOURS",
+        f"{'CPU/STEP':>8}  {'RSS':>6}  {'DROP':>5}  {'TRUNC':>5}  PUBLISHED  NEIGHBOURS age(lag)",
     ]
     for r in snap["processes"]:
         state = paint(f"{'up' if r['up'] else 'DOWN':<5}", _GREEN if r["up"] else _RED)
@@ -188,6 +199,8 @@ def render(snap: dict, colour: bool, step_s: float | None = None) -> str:
                 ages.append(paint(f"{j}:ISOLATED", _RED))
                 continue
             text = f"{j}:{_fmt(age, '.0f')}ms"
+            if (lag := r["neighbour_lag_ms"].get(j)) is not None:
+                text += f"({lag:+.0f})"
             stale = age is None or (step_s is not None and age > _STALE_STEPS * step_s * 1e3)
             ages.append(paint(text, _YELLOW) if stale else text)
         lines.append(
