@@ -24,6 +24,7 @@ from net.messages import (
     MetricsMsg,
     StateMsg,
     StatusMsg,
+    TraceMsg,
 )
 from net.rejected import Rejected
 
@@ -131,7 +132,25 @@ _STATUS = _Schema(
     (_Field("step", "k", int), _Field("vehicle", "i", int), _Field("holding", "h", bool)),
     ("vehicle",),
 )
-_BY_CLASS = {s.cls: s for s in (_STATE, _ADMM, _CMD, _METRICS, _STATUS)}
+_TRACE = _Schema(
+    TraceMsg,
+    "trace",
+    (
+        _Field("step", "k", int),
+        _Field("vehicle", "i", int),
+        _Field("t", "t", _ARRAY),
+        _Field("q", "q", _ARRAY),
+        _Field("u", "u", _ARRAY),
+        _Field("s", "p", _ARRAY),
+        _Field("s_dot", "sd", _ARRAY),
+        _Field("x", "x", _ARRAY),
+        _Field("fallback", "f", bool),
+        _Field("late", "l", bool),
+        _Field("holding", "h", bool),
+    ),
+    ("vehicle",),
+)
+_BY_CLASS = {s.cls: s for s in (_STATE, _ADMM, _CMD, _METRICS, _STATUS, _TRACE)}
 # The last plan an agent hands to a neighbour that rejoins is the command it sent.
 _BY_KIND = {
     keys.Kind.STATE: _STATE,
@@ -140,6 +159,7 @@ _BY_KIND = {
     keys.Kind.METRICS: _METRICS,
     keys.Kind.SPLINE: _CMD,
     keys.Kind.STATUS: _STATUS,
+    keys.Kind.TRACE: _TRACE,
 }
 _TO_WIRE: dict[type, Callable[[object], object]] = {
     int: operator.index,  # refuses floats instead of truncating them
@@ -176,7 +196,8 @@ def _wire_map(msg: Message, schema: _Schema, wire: np.dtype) -> dict[str, object
 
 class Decoder:
     """Decodes packets for a receiver that expects n_q outputs, n spline coefficients and
-    n_x state entries; anything else is rejected.
+    n_x state entries, and for traces n_sub substeps of n_u inputs; anything else is
+    rejected. A receiver that gives no n_sub takes no traces (their shape is unknown).
 
     Everything that does not depend on the packet is worked out here, once: the bounds,
     each kind's expected wire keys, and the keys already seen (a process hears the same
@@ -185,20 +206,42 @@ class Decoder:
     # A hostile sender could use a new key per packet: the cache then starts afresh.
     _MAX_KEYS = 4096
 
-    def __init__(self, n_q: int, n: int, n_x: int) -> None:
+    def __init__(self, n_q: int, n: int, n_x: int, n_sub: int = 0, n_u: int = 1) -> None:
         if min(n_q, n, n_x) < 1:
             raise ValueError("n_q, n and n_x must be positive")
+        if n_sub < 0 or n_u < 1:
+            raise ValueError("n_sub must be non-negative and n_u positive")
         self.n = n
-        self._shapes = {"x": (n_x,), "w": (n,), "y": (n_q, n), "s": (n,), "frame": (n_q + 1,)}
+        shapes = {
+            "x": (n_x,),
+            "w": (n,),
+            "y": (n_q, n),
+            "s": (n,),
+            "fr": (n_q + 1,),
+            # A trace's arrays are per substep (its `s` goes as "p": not a spline's).
+            "t": (n_sub,),
+            "q": (n_sub, n_q),
+            "u": (n_sub, n_u),
+            "p": (n_sub,),
+            "sd": (n_sub,),
+        }
+        # By field, not by name: a trace's `s` is not a command's.
+        self._shapes = {
+            f: shapes[f.wire] for s in _BY_CLASS.values() for f in s.fields if f.kind is _ARRAY
+        }
+        self._takes_traces = n_sub > 0
         self._by_size = {float(d.itemsize): d for d in WIRE_DTYPES.values()}
-        biggest_array = _WIRE_DTYPE.itemsize * max(n_q * n, n_x)
-        self.max_packet = _HEADER_ALLOWANCE + _WIRE_DTYPE.itemsize * max(n_q * n + n + n_q + 1, n_x)
+        trace_floats = n_sub * (3 + n_q + n_u) + n_x
+        biggest_array = _WIRE_DTYPE.itemsize * max(n_q * n, n_x, n_sub * max(n_q, n_u))
+        self.max_packet = _HEADER_ALLOWANCE + _WIRE_DTYPE.itemsize * max(
+            n_q * n + n + n_q + 1, n_x, trace_floats
+        )
         # Bounds that msgpack enforces while parsing, before it allocates anything.
         self._limits = {
             "max_bin_len": biggest_array,
             "max_str_len": 16,  # the longest type tag is 7 characters
             "max_array_len": 2,  # only shapes are arrays, at most 2-D
-            "max_map_len": 16,  # a command has 15 entries
+            "max_map_len": 19,  # a command has 15 entries, a trace 19
             "max_ext_len": 0,
         }
         self._wire_keys = {
@@ -227,6 +270,8 @@ class Decoder:
         schema = _BY_KIND.get(parsed.kind)
         if schema is None:
             raise Rejected("key", f"{parsed.kind} keys carry no messages")
+        if schema is _TRACE and not self._takes_traces:
+            raise Rejected("key", f"{key!r}: this receiver takes no traces")
         if len(self._keys) >= self._MAX_KEYS:
             self._keys.clear()
         self._keys[key] = (schema, parsed.ids)
@@ -294,7 +339,7 @@ class Decoder:
             raise Rejected("type", f"{f.attr} must be bin, not {type(data).__name__}")
         if type(shape) is not list or not all(type(d) is int for d in shape):
             raise Rejected("type", f"shape of {f.attr} must be a list of int")
-        expected = self._shapes[f.attr]
+        expected = self._shapes[f]
         if tuple(shape) != expected:
             raise Rejected("shape", f"{f.attr} is {tuple(shape)}, expected {expected}")
         wire = self._by_size.get(len(data) / math.prod(expected))

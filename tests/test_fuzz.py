@@ -17,12 +17,12 @@ from hypothesis import strategies as st
 
 from net import keys
 from net.codec import WIRE_DTYPES, Decoder, Rejected, encode
-from net.messages import AdmmMsg, CmdMsg, MetricsMsg, StateMsg, StatusMsg
+from net.messages import AdmmMsg, CmdMsg, MetricsMsg, StateMsg, StatusMsg, TraceMsg
 from sim.cli import build_parser
 from sim.scenario import SCENARIO_DIR, ScenarioError, load
 
-N, N_Q, N_X = 13, 2, 6
-DECODER = Decoder(N_Q, N, N_X)
+N, N_Q, N_X, N_SUB, N_U = 13, 2, 6, 4, 2
+DECODER = Decoder(N_Q, N, N_X, N_SUB, N_U)
 FLEET = "fz"
 KEYS = [
     keys.state(FLEET, 1),
@@ -31,6 +31,7 @@ KEYS = [
     keys.spline(FLEET, 3),
     keys.metrics(FLEET, 0),
     keys.status(FLEET, 2),
+    keys.trace(FLEET, 2),
     f"flotilla/{FLEET}/admm/x/2",
     f"flotilla/{FLEET}/bogus/1",
 ]
@@ -83,7 +84,25 @@ def _valid_messages():
             st.integers(0, 100),
         ),
         st.builds(StatusMsg, step, st.just(2), st.booleans()),
+        st.builds(
+            TraceMsg,
+            step,
+            st.just(2),
+            arr(N_SUB),
+            arr(N_SUB * N_Q).map(lambda a: a.reshape(N_SUB, N_Q)),
+            arr(N_SUB * N_U).map(lambda a: a.reshape(N_SUB, N_U)),
+            arr(N_SUB),
+            arr(N_SUB),
+            arr(N_X),
+            st.booleans(),
+            st.booleans(),
+            st.booleans(),
+        ),
     )
+
+
+# Every float array a message may carry: whatever passes must be finite float64.
+ARRAYS = ("x", "w", "y", "s", "frame", "t", "q", "u", "s_dot")
 
 
 def _check(key: str, payload: bytes, current: int) -> None:
@@ -94,13 +113,13 @@ def _check(key: str, payload: bytes, current: int) -> None:
         return
     # Whatever passes is well-formed: finite arrays of the expected shapes, a fresh step.
     assert msg.step >= current
-    for name in ("x", "w", "y", "s", "frame"):
+    for name in ARRAYS:
         a = getattr(msg, name, None)
-        if a is not None:
+        if isinstance(a, np.ndarray):
             assert a.dtype == np.float64 and np.isfinite(a).all()
     for name in ("t", "t0", "horizon", "solve_ms", "compute_ms", "barrier_ms"):
         v = getattr(msg, name, None)
-        if v is not None:
+        if v is not None and not isinstance(v, np.ndarray):
             assert math.isfinite(v)
 
 
@@ -247,6 +266,12 @@ def _keyed_messages():
         counts,
     )
     status = st.builds(StatusMsg, step, ids, st.booleans())
+    sub = _farr((N_SUB,))
+    flag = st.booleans()
+    trace = st.builds(
+        TraceMsg, step, ids, sub, _farr((N_SUB, N_Q)), _farr((N_SUB, N_U)), sub, sub,
+        _farr((N_X,)), flag, flag, flag
+    )  # fmt: skip
     return st.one_of(
         state.map(lambda m: (keys.state(FLEET, m.vehicle), m)),
         admm.map(lambda m: (keys.admm(FLEET, m.sender, m.receiver), m)),
@@ -257,6 +282,7 @@ def _keyed_messages():
         ),
         metrics.map(lambda m: (keys.metrics(FLEET, m.sender), m)),
         status.map(lambda m: (keys.status(FLEET, m.vehicle), m)),
+        trace.map(lambda m: (keys.trace(FLEET, m.vehicle), m)),
     )
 
 
@@ -308,7 +334,7 @@ class CountingDecoder(Decoder):
 
 
 def test_one_bad_field_at_a_time_is_rejected_by_the_field_checks() -> None:
-    decoder = CountingDecoder(N_Q, N, N_X)
+    decoder = CountingDecoder(N_Q, N, N_X, N_SUB, N_U)
     reasons: dict[str, int] = {}
     reached = [0, 0]  # [reached the field checks, examples]
 
@@ -347,7 +373,7 @@ def test_one_bad_field_at_a_time_is_rejected_by_the_field_checks() -> None:
 def test_mutated_packets_on_their_own_keys_reach_the_field_checks() -> None:
     """The property above with the key and the current step drawn to fit the message,
     so that most packets get past the header to the checks of their fields."""
-    decoder = CountingDecoder(N_Q, N, N_X)
+    decoder = CountingDecoder(N_Q, N, N_X, N_SUB, N_U)
     reached = [0, 0]
 
     @settings(suppress_health_check=[HealthCheck.too_slow])
@@ -369,9 +395,10 @@ def test_mutated_packets_on_their_own_keys_reach_the_field_checks() -> None:
             assert e.reason
         else:
             assert got.step >= current
-            for name in ("x", "w", "y", "s", "frame"):
+            for name in ARRAYS:
                 a = getattr(got, name, None)
-                assert a is None or (a.dtype == np.float64 and np.isfinite(a).all())
+                if isinstance(a, np.ndarray):
+                    assert a.dtype == np.float64 and np.isfinite(a).all()
         reached[0] += decoder.reached
         reached[1] += 1
 

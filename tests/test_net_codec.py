@@ -6,15 +6,15 @@ import pytest
 
 from net import keys
 from net.codec import WIRE_DTYPES, Decoder, Rejected, encode
-from net.messages import SCHEMA_VERSION, AdmmMsg, CmdMsg, MetricsMsg, StateMsg
+from net.messages import SCHEMA_VERSION, AdmmMsg, CmdMsg, MetricsMsg, StateMsg, TraceMsg
 
-N_Q, N, N_X = 2, 13, 6
+N_Q, N, N_X, N_SUB, N_U = 2, 13, 6, 5, 3
 F = "fleet"
 rng = np.random.default_rng(0)
 
 
 def decoder() -> Decoder:
-    return Decoder(n_q=N_Q, n=N, n_x=N_X)
+    return Decoder(n_q=N_Q, n=N, n_x=N_X, n_sub=N_SUB, n_u=N_U)
 
 
 def admm_msg(**kw) -> AdmmMsg:
@@ -35,6 +35,23 @@ def cmd_msg(**kw) -> CmdMsg:
         "fallback": True,
     }
     return CmdMsg(**(fields | kw))
+
+
+def trace_msg(**kw) -> TraceMsg:
+    fields = {
+        "step": 9,
+        "vehicle": 2,
+        "t": 9.0 + np.arange(N_SUB) / N_SUB,
+        "q": rng.normal(size=(N_SUB, N_Q)),
+        "u": rng.normal(size=(N_SUB, N_U)),
+        "s": rng.normal(size=N_SUB),
+        "s_dot": rng.normal(size=N_SUB),
+        "x": rng.normal(size=N_X),
+        "fallback": True,
+        "late": False,
+        "holding": True,
+    }
+    return TraceMsg(**(fields | kw))
 
 
 def tamper(msg, **changes) -> bytes:
@@ -173,6 +190,23 @@ def test_nonfinite_riding_metrics_are_rejected():
     assert rejection(keys.cmd(F, 3), tamper(cmd_msg(), m=obj)).reason == "nonfinite"
 
 
+def test_trace_round_trip_is_bit_exact():
+    msg = trace_msg()
+    got = decoder().decode(keys.trace(F, 2), encode(msg), current_step=9)
+    assert isinstance(got, TraceMsg)
+    assert (got.step, got.vehicle, got.fallback, got.late, got.holding) == (9, 2, True, False, True)
+    for name in ("t", "q", "u", "s", "s_dot", "x"):
+        assert getattr(got, name).tobytes() == getattr(msg, name).astype("<f8").tobytes(), name
+    assert len(encode(msg)) <= decoder().max_packet
+
+
+def test_a_receiver_without_substeps_takes_no_traces():
+    # What every process but the observer builds: it must not guess a trace's shapes.
+    with pytest.raises(Rejected) as e:
+        Decoder(N_Q, N, N_X).decode(keys.trace(F, 2), encode(trace_msg()), 0)
+    assert e.value.reason == "key"
+
+
 def test_big_endian_and_integer_input_arrays_are_encoded_as_little_endian_float64():
     w = np.arange(N, dtype=">i4")
     got = decoder().decode(keys.admm(F, 1, 2), encode(admm_msg(w=w)), current_step=0)
@@ -286,6 +320,13 @@ def test_wrong_types_in_command():
     assert rejection(keys.cmd(F, 3), tamper(cmd_msg(), h=True)).reason == "type"
 
 
+def test_wrong_types_in_trace():
+    # Its flags are booleans, its t an array (a state's t is a number).
+    for changes in ({"l": 0}, {"h": "true"}, {"f": 1.0}, {"t": 9.0}):
+        assert rejection(keys.trace(F, 2), tamper(trace_msg(), **changes)).reason == "type"
+    assert rejection(keys.trace(F, 2), tamper(trace_msg(), sd=None)).reason == "field"
+
+
 def test_integral_float_fields_are_accepted_from_other_encoders():
     got = decoder().decode(keys.cmd(F, 3), tamper(cmd_msg(), t=4, h=50), current_step=0)
     assert (got.t0, got.horizon) == (4.0, 50.0)
@@ -305,6 +346,7 @@ def test_sender_must_match_the_key():
     state = encode(StateMsg(step=1, t=1.0, vehicle=1, x=np.zeros(N_X)))
     assert rejection(keys.state(F, 2), state).reason == "sender"
     assert rejection(keys.cmd(F, 4), encode(cmd_msg(sender=3))).reason == "sender"
+    assert rejection(keys.trace(F, 1), encode(trace_msg(vehicle=2))).reason == "sender"
 
 
 def test_keys_that_carry_no_messages_or_are_malformed():
@@ -322,8 +364,28 @@ def test_keys_that_carry_no_messages_or_are_malformed():
         (keys.cmd(F, 3), encode(cmd_msg(y=np.zeros((N, N_Q))))),
         (keys.cmd(F, 3), encode(cmd_msg(s=np.zeros(N - 1)))),
         (keys.state(F, 1), encode(StateMsg(step=1, t=1.0, vehicle=1, x=np.zeros(N_X + 1)))),
+        (keys.trace(F, 2), encode(trace_msg(t=np.zeros(N_SUB + 1)))),
+        (keys.trace(F, 2), encode(trace_msg(q=np.zeros((N_SUB, N_Q + 1))))),
+        (keys.trace(F, 2), encode(trace_msg(u=np.zeros((N_U, N_SUB))))),
+        # A command's s is per coefficient, a trace's per substep.
+        (keys.trace(F, 2), encode(trace_msg(s=np.zeros(N)))),
+        (keys.trace(F, 2), encode(trace_msg(s_dot=np.zeros((N_SUB, 1))))),
+        (keys.trace(F, 2), encode(trace_msg(x=np.zeros(N_X - 1)))),
     ],
-    ids=["long-w", "2d-w", "shape-lies", "transposed-y", "short-s", "long-x"],
+    ids=[
+        "long-w",
+        "2d-w",
+        "shape-lies",
+        "transposed-y",
+        "short-s",
+        "long-x",
+        "trace-long-t",
+        "trace-wide-q",
+        "trace-transposed-u",
+        "trace-s-of-a-spline",
+        "trace-2d-s_dot",
+        "trace-short-x",
+    ],
 )
 def test_wrong_shapes(key, payload):
     assert rejection(key, payload).reason == "shape"
@@ -355,6 +417,10 @@ def test_nonfinite_values(bad):
         )
     )
     assert rejection(keys.metrics(F, 0), metrics).reason == "nonfinite"
+    for name in ("t", "q", "u", "s", "s_dot", "x"):
+        a = getattr(trace_msg(), name).copy()
+        a.flat[-1] = bad
+        assert rejection(keys.trace(F, 2), encode(trace_msg(**{name: a}))).reason == "nonfinite"
 
 
 def test_stale_step():
@@ -372,8 +438,16 @@ def test_stale_step():
         (keys.cmd(F, 3), encode(cmd_msg(degree=N))),
         (keys.cmd(F, 3), encode(cmd_msg(horizon=0.0))),
         (keys.metrics(F, 0), encode(MetricsMsg(1, 0, 0.1, 0.2, 0.1, -5, 0, 0, 0.5, 0.1, 0))),
+        (keys.trace(F, 2), tamper(trace_msg(), k=-1)),
     ],
-    ids=["negative-step", "negative-round", "degree-too-high", "zero-horizon", "negative-bytes"],
+    ids=[
+        "negative-step",
+        "negative-round",
+        "degree-too-high",
+        "zero-horizon",
+        "negative-bytes",
+        "trace-negative-step",
+    ],
 )
 def test_out_of_range_values(key, payload):
     assert rejection(key, payload).reason == "value"
