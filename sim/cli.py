@@ -173,6 +173,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
 
     p = sub.add_parser(
+        "record",
+        help="the observer of a fleet without a plant: its run's files from the traces",
+        description="Gather every vehicle's trace (what it executed, step by step, from "
+        "`flotilla vehicle`) and the agents' metrics into the files the plant writes: "
+        "summary.json, timeseries.npz and figures in --out, the plant's report with "
+        "--report. It ends when every vehicle traced the last step of --duration; on "
+        "Ctrl-C, SIGTERM or when no trace came for network.startup_timeout seconds it "
+        "writes the steps traced, marked incomplete.",
+    )
+    _scenario_args(p)
+    p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    p.add_argument("--out", type=Path, required=True, help="folder for the run's files")
+    p.add_argument("--report", type=Path, help="write the plant's report (JSON) here")
+    _net_args(p)
+
+    p = sub.add_parser(
         "report",
         help="rebuild a run's outputs from the journal in its folder",
         description="Rebuild summary.json, timeseries.npz and the figures of a run from the "
@@ -573,6 +589,36 @@ def cmd_plant(args: argparse.Namespace) -> int:
 
         write_plant_report(args.report, report, scn.vehicles)
     return status or _verdict_status(report.summary)
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from sim import preflight
+    from sim.fleet.netcfg import zenoh_config
+    from sim.watch.record import observe
+    from sim.watch.summary import table
+
+    scn = load(args.scenario, args.overrides)
+    steps = _steps(scn, args.duration)
+    try:
+        cfg = zenoh_config(scn, None, args.mode, args.listen, args.connect)
+    except ValueError as e:
+        raise ScenarioError(f"network: {e}") from None
+    _logging()
+    stop = threading.Event()
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda *_: stop.set())
+    settings = preflight.Settings.of(scn, args.listen, args.connect)
+    bus = preflight.open_bus(cfg, settings, "the observer")
+    try:
+        status, summary = observe(scn, bus, steps, args.out, stop, args.report)
+    finally:
+        bus.close()
+    if summary:
+        print(table(summary))
+    return status or _verdict_status(summary)
 
 
 def cmd_router(args: argparse.Namespace) -> int:
@@ -1183,6 +1229,7 @@ def main(argv: list[str] | None = None) -> int:
         "compare": cmd_compare,
         "agent": cmd_agent,
         "plant": cmd_plant,
+        "record": cmd_record,
         "nsb": cmd_nsb,
         "report": cmd_report,
         "router": cmd_router,

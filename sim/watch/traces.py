@@ -1,0 +1,145 @@
+"""A run gathered from what the vehicles say they executed (net.messages.TraceMsg) and
+what the agents say they cost (MetricsMsg): the RunLog the plant builds, without a plant.
+
+Traces come in any order, and late: a vehicle process that was down publishes the steps
+it missed when it comes back, so a gap is kept open, not filled, while the run goes on.
+Steps are assembled in order as soon as every vehicle has traced them (`complete`). Only
+when the run is written does a gap that is still open get filled, with what is known of
+it: the vehicle stays where it was last seen (its last sample repeated, or where it
+stood at the start if no trace came before the gap), the step marked holding, late and
+fallback for that vehicle, as the plant marks a vehicle that flew without its agent.
+NaN would be more candid, but every figure of merit (a maximum) and every plot would be
+lost to it; the marks say which samples were not flown as recorded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from net.messages import MetricsMsg, TraceMsg
+from sim.fleet.runner import RunLog, StepRecord
+from sim.plant.core import PlantCore, Samples
+from sim.plant.process import hold_plan
+from sim.scenario import Scenario
+
+# A trace's times must be the step's substep times, as the plant's: tolerance for the
+# float arithmetic of another process (or machine) that computed them.
+_T_TOLERANCE = 1e-9
+
+
+def standing(plant: PlantCore) -> Samples:
+    """Every vehicle at its start, holding still, for one substep: where a vehicle that
+    never traced stands, and the inputs per vehicle (n_u) a trace carries, which depend
+    on a vehicle kind's configuration (e.g. the actuators). One step of the scenario's
+    plant, once at start-up."""
+    X = plant.initial_states()
+    plans = [hold_plan(plant, X, i, 0.0) for i in range(plant.scn.vehicles)]
+    s = plant.advance(X, 0.0, plans, plant.measure(X, 0.0))[1]
+    return Samples(s.t[:1], s.q[:1], s.u[:1], s.s[:1], s.s_dot[:1])
+
+
+@dataclass(frozen=True)
+class _Sample:
+    """One vehicle's sample (q (n_q,), u (n_u,), s, ṡ), or a step of them held."""
+
+    q: np.ndarray
+    u: np.ndarray
+    s: float | np.ndarray
+    s_dot: float | np.ndarray
+
+
+class Traces:
+    """Every vehicle's trace of every step of a run of `steps` steps, and the agents'
+    metrics, as they come (not thread-safe: the caller holds a lock)."""
+
+    def __init__(self, scn: Scenario, steps: int, start: Samples) -> None:
+        """`start`: `standing` of the scenario's plant."""
+        self.N, self.steps, self.n_sub = scn.vehicles, steps, scn.substeps
+        self._start = [
+            _Sample(start.q[0, i], start.u[0, i], start.s[0, i], start.s_dot[0, i])
+            for i in range(self.N)
+        ]
+        dt = scn.horizon.dt
+        # The plant's substep times (sim.plant.core.PlantCore.advance), built alike.
+        self._t = [k * dt + np.arange(self.n_sub) * (dt / self.n_sub) for k in range(steps)]
+        self._traces: dict[tuple[int, int], TraceMsg] = {}
+        self.metrics: dict[tuple[int, int], MetricsMsg] = {}
+        self.complete = 0  # steps 0 .. complete − 1 are traced by every vehicle
+        self.last = 0  # steps up to the last one any vehicle traced: what the run covers
+
+    def add(self, msg: TraceMsg) -> str | None:
+        """Keep a trace; or why not, as a drop reason and its detail."""
+        k, i = msg.step, msg.vehicle
+        if k >= self.steps or i >= self.N:
+            return f"value: vehicle {i} step {k}, beyond {self.N} vehicles or {self.steps} steps"
+        if (k, i) in self._traces:
+            return f"duplicate: vehicle {i} traced step {k} again"
+        if np.abs(msg.t - self._t[k]).max() > _T_TOLERANCE:
+            return f"value: vehicle {i}'s step {k} is at t = {msg.t[0]:g}, not {self._t[k][0]:g}"
+        self._traces[k, i] = msg
+        self.last = max(self.last, k + 1)
+        while self.complete < self.steps and all(
+            (self.complete, j) in self._traces for j in range(self.N)
+        ):
+            self.complete += 1
+        return None
+
+    def keep(self, msg: MetricsMsg) -> None:
+        self.metrics[msg.step, msg.sender] = msg
+
+    @property
+    def done(self) -> bool:
+        """Every vehicle traced the last step: the run is over, whatever gaps it left."""
+        return all((self.steps - 1, i) in self._traces for i in range(self.N))
+
+    @property
+    def open_gaps(self) -> int:
+        """How many (step, vehicle) of the run so far no trace came for."""
+        return self.last * self.N - len(self._traces)
+
+    def gaps(self) -> list[tuple[int, int]]:
+        """(step, vehicle) of the run so far that no trace came for."""
+        return [
+            (k, i) for k in range(self.last) for i in range(self.N) if (k, i) not in self._traces
+        ]
+
+    def runlog(self) -> RunLog:
+        """The run so far as the plant logs it, gaps filled (module docstring)."""
+        log = RunLog()
+        seen = list(self._start)
+        for k in range(self.last):
+            flown, records = [], []
+            for i in range(self.N):
+                m = self._traces.get((k, i))
+                if m is not None:
+                    seen[i] = _Sample(m.q[-1], m.u[-1], m.s[-1], m.s_dot[-1])
+                flown.append(self._held(seen[i]) if m is None else m)
+                cost = self.metrics.get((k, i))
+                records.append(
+                    StepRecord(
+                        solve_ms=cost.solve_ms if cost else float("nan"),
+                        fallback=True if m is None else m.fallback,
+                        iterations=0,  # as the plant's log: no agent reports them
+                        holding=True if m is None else m.holding,
+                        late=True if m is None else m.late,
+                        truncated=cost.truncated if cost else 0,
+                    )
+                )
+            columns = {
+                name: np.stack([getattr(f, name) for f in flown], axis=1)
+                for name in ("q", "u", "s", "s_dot")
+            }
+            log.add(Samples(t=self._t[k], **columns), records, [])  # the vehicles hold the plans
+        return log
+
+    def _held(self, last: _Sample) -> _Sample:
+        """A step of a vehicle that stays where it was last seen."""
+        n = self.n_sub
+        return _Sample(
+            np.tile(last.q, (n, 1)),
+            np.tile(last.u, (n, 1)),
+            np.full(n, last.s),
+            np.full(n, last.s_dot),
+        )
