@@ -1,10 +1,11 @@
 """Secure mode: who may connect (Zenoh user/password) and what each may do (the router's
 access control), for one fleet.
 
-Each process authenticates with its role's name: `plant`, `agent-<i>`, `nsb` (the
-central NSB controller, where it replaces the agents), `observer`
-(logger, launcher, tools that only watch), or `operator` (`flotilla mission`, the one
-user that may change a running fleet's mission). The router lets each one publish only its
+Each process authenticates with its role's name: `plant`, `agent-<i>`, `vehicle-<i>`
+(vehicle i's own process, where the fleet runs without a plant), `nsb` (the central NSB
+controller, where it replaces the agents), `observer` (logger, launcher, `flotilla
+record`, tools that only watch), or `operator` (`flotilla mission`, the one user that
+may change a running fleet's mission). The router lets each one publish only its
 own keys and subscribe only to what it reads; everything else is denied, so a process
 that publishes on another agent's key is dropped at the router. The credentials file
 is Zenoh's own dictionary format, one `user:password` per line: the router reads all of
@@ -44,13 +45,22 @@ def agent_user(i: int) -> str:
     return f"agent-{i}"
 
 
-def users(agents: int) -> list[str]:
-    return ["plant", *(agent_user(i) for i in range(agents)), NSB_USER, "observer"]
+def vehicle_user(i: int) -> str:
+    return f"vehicle-{i}"
+
+
+def users(agents: int, vehicles: bool = False) -> list[str]:
+    """The users whose passwords a fleet's processes need: with `vehicles` (a fleet of
+    vehicle processes, `network.timing = "clock"`), vehicle i's too. A credentials file
+    made before the vehicle users existed still runs a fleet with a plant."""
+    own = [vehicle_user(i) for i in range(agents)] if vehicles else []
+    return ["plant", *(agent_user(i) for i in range(agents)), *own, NSB_USER, "observer"]
 
 
 def all_users(agents: int) -> list[str]:
-    """Every user a fleet's router knows: the processes' and the operator."""
-    return [*users(agents), OPERATOR_USER]
+    """Every user a fleet's router knows: the processes' (vehicles' included) and the
+    operator."""
+    return [*users(agents, vehicles=True), OPERATOR_USER]
 
 
 def read_credentials(path: str | Path) -> dict[str, str]:
@@ -99,7 +109,17 @@ def fleet_acl(fleet: str, agents: int) -> dict:
         _rule("plant-ask", ASK, [f"{p}/spline/*", f"{p}/hello/**"]),
         # The handshake (net.hello): each process answers for itself, asks everyone.
         _rule("plant-answer", ANSWER, [f"{p}/hello/plant/0"]),
-        _rule("observer-publish", PUBLISH, [f"{p}/alive/logger/*", f"{p}/health/logger/*"]),
+        # The logger, and `flotilla record` (role `observer`): their tokens and reports.
+        _rule(
+            "observer-publish",
+            PUBLISH,
+            [
+                f"{p}/alive/logger/*",
+                f"{p}/health/logger/*",
+                f"{p}/alive/observer/*",
+                f"{p}/health/observer/*",
+            ],
+        ),
         _rule("observer-read", READ, [f"{p}/**"]),
         # The operator learns the fleet's step from the plant's report and who is up.
         _rule("operator-publish", PUBLISH, [f"{p}/mission"]),
@@ -159,6 +179,8 @@ def fleet_acl(fleet: str, agents: int) -> dict:
                     f"{p}/metrics/{i}",
                     f"{p}/alive/agent/{i}",
                     f"{p}/health/agent/{i}",
+                    # In clock mode (net.clock): its part in agreeing the fleet's epoch.
+                    f"{p}/epoch/agent/{i}",
                 ],
             ),
             # Every command: the separation plans against every vehicle's last plan.
@@ -171,15 +193,25 @@ def fleet_acl(fleet: str, agents: int) -> dict:
                     f"{p}/cmd/*",
                     f"{p}/alive/**",
                     f"{p}/mission",
+                    f"{p}/epoch/**",
                 ],
             ),
             # Rejoining: agent i hands out its own last plan and asks for the others'.
-            _rule(f"{u}-answer", ANSWER, [f"{p}/spline/{i}", f"{p}/hello/agent/{i}"]),
-            _rule(f"{u}-ask", ASK, [f"{p}/spline/*", f"{p}/hello/**"]),
+            _rule(
+                f"{u}-answer",
+                ANSWER,
+                [f"{p}/spline/{i}", f"{p}/hello/agent/{i}", f"{p}/epoch/agent/{i}"],
+            ),
+            _rule(f"{u}-ask", ASK, [f"{p}/spline/*", f"{p}/hello/**", f"{p}/epoch/**"]),
         ]
         subjects.append({"id": u, "usernames": [u]})
         own = [f"{u}-publish", f"{u}-read", f"{u}-answer", f"{u}-ask"]
         policies.append({"id": u, "rules": own, "subjects": [u]})
+    for i in range(agents):
+        own, subject, policy = _vehicle(p, i)
+        rules += own
+        subjects.append(subject)
+        policies.append(policy)
     return {
         "enabled": True,
         "default_permission": "deny",
@@ -187,3 +219,34 @@ def fleet_acl(fleet: str, agents: int) -> dict:
         "subjects": subjects,
         "policies": policies,
     }
+
+
+def _vehicle(p: str, i: int) -> tuple[list[dict], dict, dict]:
+    """Vehicle i's process, where the fleet runs without a plant: it says what vehicle i
+    is and did (its state to its agent, its trace to the observer) and flies the
+    commands of agent i only; it takes part in the epoch and the handshake. Its rules,
+    subject and policy."""
+    u = vehicle_user(i)
+    own = [
+        _rule(
+            f"{u}-publish",
+            PUBLISH,
+            [
+                f"{p}/state/{i}",
+                f"{p}/trace/{i}",
+                f"{p}/status/{i}",
+                f"{p}/health/vehicle/{i}",
+                f"{p}/alive/vehicle/{i}",
+                f"{p}/epoch/vehicle/{i}",
+            ],
+        ),
+        _rule(
+            f"{u}-read",
+            READ,
+            [f"{p}/cmd/{i}", f"{p}/mission", f"{p}/epoch/**", f"{p}/alive/**"],
+        ),
+        _rule(f"{u}-answer", ANSWER, [f"{p}/hello/vehicle/{i}", f"{p}/epoch/vehicle/{i}"]),
+        _rule(f"{u}-ask", ASK, [f"{p}/hello/**", f"{p}/epoch/**"]),
+    ]
+    policy = {"id": u, "rules": [r["id"] for r in own], "subjects": [u]}
+    return own, {"id": u, "usernames": [u]}, policy

@@ -233,7 +233,8 @@ def build_parser() -> argparse.ArgumentParser:
         "credentials",
         help="write a credentials file for a fleet's secure mode",
         description="Write user:password lines with fresh random passwords for the plant, "
-        "every agent and the observer role (logger, launcher); with --tls, also the "
+        "every agent, every vehicle process, the NSB process, the observer role (logger, "
+        "launcher, record) and the operator; with --tls, also the "
         "fleet's certificate authority and the router's certificate.",
     )
     _scenario_args(p)

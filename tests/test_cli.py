@@ -71,7 +71,12 @@ def test_every_process_spells_the_zenoh_endpoint_connect() -> None:
     from sim.cli import build_parser
 
     parser = build_parser()
-    for cmd in (["agent", "marine", "--id", "0"], ["plant", "marine"], ["logger", "marine"]):
+    for cmd in (
+        ["agent", "marine", "--id", "0"],
+        ["plant", "marine"],
+        ["logger", "marine"],
+        ["record", "marine", "--out", "runs/x"],
+    ):
         args = parser.parse_args([*cmd, "--connect", "tcp/10.0.0.2:7447"])
         assert args.connect == ["tcp/10.0.0.2:7447"], cmd
     assert parser.parse_args(["top", "marine", "--connect", "tcp/h:1"]).connect == ["tcp/h:1"]

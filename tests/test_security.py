@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from net.security import new_credentials, read_credentials
+from net.security import fleet_acl, new_credentials, read_credentials, users
 from net.session import ZenohConfig, open_session
 from sim.fleet.inprocess import run_shells
 from sim.fleet.netcfg import router_config
@@ -351,3 +351,92 @@ def test_flotilla_mission_changes_a_secure_fleet_as_the_operator(secure, tmp_pat
     text = log.read_text()
     for who in ("plant", *(f"agent {i}" for i in range(6))):
         assert f"{who}: mission applied from step {step}" in text, (who, text[-3000:])
+
+
+def _allowed(acl: dict, user: str, message: str) -> list[zenoh.KeyExpr]:
+    """The key expressions the router lets `user` send `message` on (ingress)."""
+    rules = {r["id"]: r for r in acl["rules"]}
+    subjects = {s["id"] for s in acl["subjects"] if user in s["usernames"]}
+    return [
+        zenoh.KeyExpr(k)
+        for policy in acl["policies"]
+        if subjects & set(policy["subjects"])
+        for rid in policy["rules"]
+        if message in rules[rid]["messages"] and "ingress" in rules[rid]["flows"]
+        for k in rules[rid]["key_exprs"]
+    ]
+
+
+def _may(acl: dict, user: str, message: str, key: str) -> bool:
+    return any(e.includes(zenoh.KeyExpr(key)) for e in _allowed(acl, user, message))
+
+
+def test_a_vehicle_may_say_only_what_its_own_vehicle_is_and_did() -> None:
+    acl = fleet_acl("m", 3)
+    p = "flotilla/m"
+    for kind in ("state/1", "trace/1", "status/1", "health/vehicle/1", "alive/vehicle/1"):
+        assert _may(acl, "vehicle-1", "put", f"{p}/{kind}"), kind
+    assert _may(acl, "vehicle-1", "liveliness_token", f"{p}/alive/vehicle/1")
+    for kind in ("state/0", "trace/2", "cmd/1", "metrics/1", "admm/1/0", "mission"):
+        assert not _may(acl, "vehicle-1", "put", f"{p}/{kind}"), kind
+    # It flies agent 1's commands only, and hears the mission, the epoch and who is up.
+    for key in ("cmd/1", "mission", "epoch/agent/0", "alive/agent/1"):
+        assert _may(acl, "vehicle-1", "declare_subscriber", f"{p}/{key}"), key
+    for key in ("cmd/0", "state/0", "trace/0", "admm/0/1"):
+        assert not _may(acl, "vehicle-1", "declare_subscriber", f"{p}/{key}"), key
+    # The epoch and the handshake: it answers for itself, asks everyone.
+    assert _may(acl, "vehicle-1", "declare_queryable", f"{p}/epoch/vehicle/1")
+    assert _may(acl, "vehicle-1", "declare_queryable", f"{p}/hello/vehicle/1")
+    assert not _may(acl, "vehicle-1", "declare_queryable", f"{p}/epoch/vehicle/0")
+    assert _may(acl, "vehicle-1", "query", f"{p}/epoch/agent/2")
+
+
+def test_agents_take_part_in_the_epoch_and_the_observer_reports_itself() -> None:
+    acl = fleet_acl("m", 3)
+    p = "flotilla/m"
+    assert _may(acl, "agent-2", "put", f"{p}/epoch/agent/2")
+    assert not _may(acl, "agent-2", "put", f"{p}/epoch/agent/1")
+    assert _may(acl, "agent-2", "declare_queryable", f"{p}/epoch/agent/2")
+    assert _may(acl, "agent-2", "declare_subscriber", f"{p}/epoch/vehicle/2")
+    assert _may(acl, "agent-2", "query", f"{p}/epoch/vehicle/0")
+    # `flotilla record`: it reads every trace and may only say that it is there.
+    assert _may(acl, "observer", "declare_subscriber", f"{p}/trace/2")
+    assert _may(acl, "observer", "liveliness_token", f"{p}/alive/observer/0")
+    assert _may(acl, "observer", "put", f"{p}/health/observer/0")
+    for key in ("trace/0", "state/0", "cmd/0", "epoch/vehicle/0"):
+        assert not _may(acl, "observer", "put", f"{p}/{key}"), key
+
+
+def test_every_vehicle_has_a_password_but_only_a_vehicle_fleet_needs_it() -> None:
+    creds = new_credentials(2).splitlines()
+    assert {line.partition(":")[0] for line in creds} >= {"vehicle-0", "vehicle-1"}
+    assert "vehicle-0" not in users(2) and "vehicle-1" in users(2, vehicles=True)
+
+
+def test_the_router_lets_a_vehicle_trace_only_its_own_vehicle(secure) -> None:
+    _, _, port, creds = secure
+    vehicle1 = _client(port, "vehicle-1", creds["vehicle-1"])
+    observer = _client(port, "observer", creds["observer"])
+    got: list[tuple[str, bytes]] = []
+    lock = threading.Lock()
+
+    def on(sample: zenoh.Sample) -> None:
+        with lock:
+            got.append((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def came(payload: bytes) -> bool:
+        with lock:
+            return any(p == payload for _, p in got)
+
+    sub = observer.declare_subscriber("flotilla/marine/trace/*", on)
+    own = "flotilla/marine/trace/1"
+    assert until(lambda: vehicle1.put(own, b"probe") or came(b"probe"), 10)
+    vehicle1.put("flotilla/marine/trace/0", b"spoofed")  # another vehicle's trace
+    vehicle1.put(own, b"last")
+    # One sender's samples arrive in order: once "last" is in, "spoofed" was dropped.
+    assert until(lambda: came(b"last"), 10)
+    with lock:
+        assert [(k, p) for k, p in got if p != b"probe"] == [(own, b"last")]
+    sub.undeclare()
+    observer.close()
+    vehicle1.close()
