@@ -337,6 +337,13 @@ def build_parser() -> argparse.ArgumentParser:
     _overrides_arg(p, "override one scenario value in every service")
     p.add_argument("--agents", type=int, help="number of agent services (default: the scenario's)")
     p.add_argument("--speed", type=float, default=10.0, help="real-time speed factor (default 10)")
+    p.add_argument(
+        "--vehicles",
+        action="store_true",
+        help="no plant: one vehicle service per vehicle on synchronised clocks "
+        "(network.timing = clock) and `flotilla record` for the run's files, as "
+        "docker-compose.vehicles.yml",
+    )
     p.add_argument("--out", type=Path, help="write here instead of to stdout")
 
     p = sub.add_parser(
@@ -1130,7 +1137,9 @@ def cmd_compose(args: argparse.Namespace) -> int:
     if args.speed <= 0:
         raise ScenarioError(f"--speed: must be positive, got {args.speed}")
     where = args.out.parent if args.out else Path.cwd()
-    text = render(base, args.scenario, agents, where, args.overrides, speed=args.speed)
+    text = render(
+        base, args.scenario, agents, where, args.overrides, speed=args.speed, vehicles=args.vehicles
+    )
     if args.out:
         args.out.write_text(text)
     else:

@@ -10,11 +10,15 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from sim.cli import build_parser, main
+from sim.fleet.compose import CLOCK
 from tests.test_runtime import free_port_base
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = ROOT / "docker-compose.yml"
+VEHICLES = ROOT / "docker-compose.vehicles.yml"  # the variant without a plant
 
 
 def services(text: str, field: str = "command") -> dict[str, list[str]]:
@@ -33,12 +37,15 @@ def services(text: str, field: str = "command") -> dict[str, list[str]]:
 def test_committed_file_is_the_generated_one(capsys) -> None:
     assert main(["compose", "marine"]) == 0
     assert capsys.readouterr().out == COMPOSE.read_text()
+    assert main(["compose", "marine", "--vehicles"]) == 0
+    assert capsys.readouterr().out == VEHICLES.read_text()
 
 
-def test_compose_file_matches_the_compose_specification() -> None:
+@pytest.mark.parametrize("compose", [COMPOSE, VEHICLES], ids=lambda p: p.name)
+def test_compose_file_matches_the_compose_specification(compose: Path) -> None:
     validator = Path(sys.executable).with_name("check-jsonschema")
     res = subprocess.run(
-        [str(validator), "--builtin-schema", "vendor.compose-spec", str(COMPOSE)],
+        [str(validator), "--builtin-schema", "vendor.compose-spec", str(compose)],
         capture_output=True,
         text=True,
         timeout=120,
@@ -53,6 +60,31 @@ def test_every_command_is_a_flotilla_command_line() -> None:
     for name, cmd in cmds.items():
         args = parser.parse_args(cmd)
         assert args.command == name.split("-")[0], name
+
+
+def test_the_variant_without_a_plant_has_a_vehicle_service_per_vehicle() -> None:
+    cmds = services(VEHICLES.read_text())
+    vehicles = [f"vehicle-{i}" for i in range(6)]
+    agents = [f"agent-{i}" for i in range(6)]
+    # No plant, and no logger: the observer alone hears every vehicle.
+    assert sorted(cmds) == sorted(["router", *vehicles, *agents, "record"])
+    connect = ["--mode", "client", "--connect", "tcp/router:7447"]
+    for i, name in enumerate(vehicles):
+        assert cmds[name] == [
+            "vehicle", "marine", "--set", CLOCK, "--id", str(i), "--speed", "10", *connect,
+            "--out", f"/runs/marine/vehicle-{i}",
+        ]  # fmt: skip
+    parser = build_parser()
+    for name in [*agents, "record"]:
+        args = parser.parse_args(cmds[name])
+        assert args.command == name.split("-")[0] and CLOCK in args.overrides, name
+        assert (args.mode, args.connect) == ("client", ["tcp/router:7447"]), name
+    record = parser.parse_args(cmds["record"])
+    assert (str(record.out), str(record.report)) == ("/runs/marine", "/runs/marine/report.json")
+    # The vehicles start once the observer has, and each keeps its journal apart.
+    text = VEHICLES.read_text()
+    assert text.count('record:\n        condition: "service_started"') == len(vehicles)
+    assert 'name: "flotilla-marine-vehicles"' in text
 
 
 def _wait_port(port: int, timeout: float) -> None:
