@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import json
 import random
+import signal
+import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -11,10 +14,11 @@ import numpy as np
 import pytest
 
 from net import keys
-from net.bus import Bus
+from net.bus import Bus, ZenohBus
 from net.codec import encode
 from net.health import decode
 from net.messages import CmdMsg, MetricsMsg, TraceMsg
+from net.session import ZenohConfig
 from sim.fleet.runner import RunLog, simulate
 from sim.plant.core import PlantCore
 from sim.plant.process import STOPPED
@@ -23,8 +27,10 @@ from sim.watch.output import write_run
 from sim.watch.record import NO_FLEET, RecordPorts, observe
 from sim.watch.traces import Traces, standing
 from tests.test_net_support import gate, wait_until, zenoh_buses
+from tests.test_runtime import free_port_base
 
 DURATION = 1.0
+CLI = [sys.executable, "-m", "sim.cli"]
 
 
 @pytest.fixture(scope="module")
@@ -243,3 +249,37 @@ def test_an_observer_that_hears_no_vehicle_writes_nothing(tmp_path) -> None:
         status, summary = observe(quick, bus, 5, tmp_path / "record")
     assert (status, summary) == (NO_FLEET, None)
     assert not (tmp_path / "record").exists()
+
+
+def test_flotilla_record_stopped_by_sigterm_writes_the_steps_traced(reference, tmp_path) -> None:
+    """The command, as a process over Zenoh: the fleet's side here listens where the
+    plant would, and the observer connects to it as to any fleet in peer mode."""
+    scn, log = reference
+    fleet, port = scn.run.fleet, free_port_base(scn.vehicles + 1)
+    out = tmp_path / "record"
+    cmd = [*CLI, "record", "unicycle", "--set", f"network.port={port}", "--out", str(out)]
+    cmd += ["--duration", str(DURATION)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        bus = ZenohBus.open(ZenohConfig(listen=[f"tcp/127.0.0.1:{port}"]))
+        try:
+            _wait_for_token(bus, fleet)
+            heard = []
+            bus.subscribe(
+                keys.health(fleet, "observer", 0), lambda k, p: heard.append(decode(k, p))
+            )
+            _publish(bus, fleet, log, PlantCore(scn).basis.n, upto=3)
+            assert wait_until(lambda: any(h.step == 2 for h in heard), timeout=10)
+            proc.send_signal(signal.SIGTERM)
+            output = proc.communicate(timeout=60)[0]
+        finally:
+            bus.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == STOPPED, output[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["fleet"]["steps"] == 3 and not summary["complete"]
+    assert f"stopped after 3 of the {len(log.steps)} planned" in summary["incomplete_reason"]
+    assert "incomplete: stopped after 3" in output  # the table it prints
