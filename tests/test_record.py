@@ -147,6 +147,10 @@ def test_traces_outside_the_run_or_twice_or_off_the_clock_are_refused(reference,
     off = TraceMsg(1, 0, first.t + 0.5, first.q, first.u, first.s, first.s_dot, first.x, 0, 0, 0)
     assert traces.add(off).startswith("value:")
     assert traces.last == 1
+    assert traces.keep(metrics_of(log, steps - 1, 0)) is None
+    beyond_run = MetricsMsg(steps, 0, 1.0, 0.0, 0.0, 0, 0, 0, 0.0, 0.0, 0)
+    assert traces.keep(beyond_run).startswith("value:")
+    assert list(traces.metrics) == [(steps - 1, 0)]
 
 
 def _publish(bus: Bus, fleet: str, log: RunLog, n: int, upto: int | None = None) -> None:

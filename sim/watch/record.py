@@ -99,24 +99,29 @@ class RecordNode(Node):
             complete = self.traces.complete
             self._changed.notify_all()
         if refused is not None:
-            reason, _, detail = refused.partition(": ")
-            self.drops.count(reason, f"{key}: {detail}")
+            self._refused(key, refused)
         elif complete > self.health.last_step + 1:
             self.health.step(complete - 1)
 
-    def _keep(self, metrics: MetricsMsg) -> None:
+    def _keep(self, key: str, metrics: MetricsMsg) -> None:
         with self._changed:
-            self.traces.keep(metrics)
+            refused = self.traces.keep(metrics)
             self._changed.notify_all()
+        if refused is not None:
+            self._refused(key, refused)
+
+    def _refused(self, key: str, why: str) -> None:
+        reason, _, detail = why.partition(": ")
+        self.drops.count(reason, f"{key}: {detail}")
 
     def _on_cmd(self, key: str, payload: bytes) -> None:
         msg = receive(self.decoder, self.drops, key, payload, 0)
         if isinstance(msg, CmdMsg) and msg.metrics is not None:
-            self._keep(msg.metrics)
+            self._keep(key, msg.metrics)
 
     def _on_metrics(self, key: str, payload: bytes) -> None:
         if isinstance(msg := receive(self.decoder, self.drops, key, payload, 0), MetricsMsg):
-            self._keep(msg)
+            self._keep(key, msg)
 
     # -- the run -------------------------------------------------------------------------
 
@@ -130,14 +135,11 @@ class RecordNode(Node):
                 if time.monotonic() - self._heard > quiet_s:
                     return f"no trace for {quiet_s:g} s"
                 self._changed.wait(0.1)
-            # The last step's metrics go out after its traces, on `metrics/<i>`, and a
-            # vehicle that came back may still be sending the steps it missed.
+            # The last step's metrics go out after its traces, on `metrics/<i>`; packets
+            # on different keys need not arrive in the order they were sent; a vehicle
+            # that came back may still be sending the steps it missed.
             deadline = time.monotonic() + _GRACE_S
-            last = self.steps - 1
-            while not stop.is_set() and time.monotonic() < deadline:
-                costs = all((last, i) in self.traces.metrics for i in range(self.scn.vehicles))
-                if costs and not self.traces.open_gaps:
-                    break
+            while not (stop.is_set() or self.traces.settled) and time.monotonic() < deadline:
                 self._changed.wait(0.1)
         return None
 

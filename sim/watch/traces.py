@@ -86,18 +86,23 @@ class Traces:
             self.complete += 1
         return None
 
-    def keep(self, msg: MetricsMsg) -> None:
+    def keep(self, msg: MetricsMsg) -> str | None:
+        """Keep an agent's metrics of a step; or why not, as `add`."""
+        if msg.step >= self.steps or msg.sender >= self.N:
+            return f"value: metrics of agent {msg.sender} step {msg.step}, beyond the run"
         self.metrics[msg.step, msg.sender] = msg
+        return None
+
+    @property
+    def settled(self) -> bool:
+        """Every vehicle traced every step and every agent's metrics of every step are in:
+        nothing more is to come."""
+        return self.complete == self.steps and len(self.metrics) == self.steps * self.N
 
     @property
     def done(self) -> bool:
         """Every vehicle traced the last step: the run is over, whatever gaps it left."""
         return all((self.steps - 1, i) in self._traces for i in range(self.N))
-
-    @property
-    def open_gaps(self) -> int:
-        """How many (step, vehicle) of the run so far no trace came for."""
-        return self.last * self.N - len(self._traces)
 
     def gaps(self) -> list[tuple[int, int]]:
         """(step, vehicle) of the run so far that no trace came for."""
