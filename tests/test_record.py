@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agents.command import command_basis
 from net import keys
 from net.bus import Bus, ZenohBus
 from net.codec import encode
@@ -20,9 +21,9 @@ from net.health import decode
 from net.messages import CmdMsg, MetricsMsg, TraceMsg
 from net.session import ZenohConfig
 from sim.fleet.runner import RunLog, simulate
-from sim.plant.core import PlantCore
 from sim.plant.process import STOPPED
 from sim.scenario import Scenario, load
+from sim.vehicles import plant_vehicle
 from sim.watch.output import write_run
 from sim.watch.record import NO_FLEET, RecordPorts, observe
 from sim.watch.traces import Traces, standing
@@ -41,7 +42,7 @@ def reference() -> tuple[Scenario, RunLog]:
 
 @pytest.fixture(scope="module")
 def start(reference):
-    return standing(PlantCore(reference[0]))
+    return standing(plant_vehicle(reference[0]))
 
 
 def traces_of(log: RunLog) -> list[TraceMsg]:
@@ -207,7 +208,7 @@ def test_the_observer_over_zenoh_writes_what_the_plant_writes(reference, tmp_pat
         thread, result = _observer(scn, observer_bus, steps, out, stop, report)
         _wait_for_token(fleet_bus, fleet)
         gate(observer_bus, fleet_bus)
-        _publish(fleet_bus, fleet, log, PlantCore(scn).basis.n)
+        _publish(fleet_bus, fleet, log, command_basis(scn.horizon, scn.run.vehicle).n)
         thread.join(60)
         assert not thread.is_alive()
     assert result["status"] == 0
@@ -233,7 +234,7 @@ def test_a_stopped_observer_writes_the_steps_traced_marked_incomplete(reference,
             keys.health(fleet, "observer", 0),
             lambda key, payload: heard.append(decode(key, payload)),
         )
-        _publish(fleet_bus, fleet, log, PlantCore(scn).basis.n, upto=4)
+        _publish(fleet_bus, fleet, log, command_basis(scn.horizon, scn.run.vehicle).n, upto=4)
         # Its health report says when it has the 4 steps (once a second).
         assert wait_until(lambda: any(h.step == 3 for h in heard), timeout=10)
         health.undeclare()
@@ -272,7 +273,7 @@ def test_flotilla_record_stopped_by_sigterm_writes_the_steps_traced(reference, t
             bus.subscribe(
                 keys.health(fleet, "observer", 0), lambda k, p: heard.append(decode(k, p))
             )
-            _publish(bus, fleet, log, PlantCore(scn).basis.n, upto=3)
+            _publish(bus, fleet, log, command_basis(scn.horizon, scn.run.vehicle).n, upto=3)
             assert wait_until(lambda: any(h.step == 2 for h in heard), timeout=10)
             proc.send_signal(signal.SIGTERM)
             output = proc.communicate(timeout=60)[0]

@@ -18,6 +18,7 @@ from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 
+from agents.command import command_basis
 from net import keys
 from net.bus import Bus
 from net.codec import Decoder, receive
@@ -26,9 +27,9 @@ from net.health import Health
 from net.messages import CmdMsg, MetricsMsg, TraceMsg
 from net.node import Node
 from sim.fleet.runner import RunLog
-from sim.plant.core import PlantCore
 from sim.plant.process import STOPPED, PlantReport
 from sim.scenario import Scenario
+from sim.vehicles import plant_vehicle
 from sim.watch.output import write_plant_report, write_run
 from sim.watch.traces import Traces, standing
 
@@ -68,10 +69,11 @@ class RecordNode(Node):
     def __init__(self, scn: Scenario, bus: Bus, steps: int) -> None:
         self.scn, self.bus, self.steps = scn, bus, steps
         self.ports = RecordPorts.of(scn.run.fleet)
-        plant = PlantCore(scn)  # only for the shapes, and where the vehicles start
-        start = standing(plant)
-        n_q, n_x = plant.vehicle.n_q, plant.vehicle.n_x
-        self.decoder = Decoder(n_q, plant.basis.n, n_x, scn.substeps, start.u.shape[-1])
+        vehicle = plant_vehicle(scn)  # the shapes, and where the vehicles start
+        start = standing(vehicle)
+        n = command_basis(scn.horizon, scn.run.vehicle).n  # a command's coefficients
+        n_u = start.u.shape[-1]
+        self.decoder = Decoder(vehicle.n_q, n, vehicle.n_x, scn.substeps, n_u)
         self.drops = DropCounter(log)
         self.traces = Traces(scn, steps, start)
         self._changed = threading.Condition()  # guards `traces`, wakes `run` on news

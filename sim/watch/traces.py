@@ -20,24 +20,27 @@ import numpy as np
 
 from net.messages import MetricsMsg, TraceMsg
 from sim.fleet.runner import RunLog, StepRecord
-from sim.plant.core import PlantCore, Samples
-from sim.plant.process import hold_plan
+from sim.plant.core import Samples
 from sim.scenario import Scenario
+from sim.vehicles.base import PlantVehicle
 
 # A trace's times must be the step's substep times, as the plant's: tolerance for the
 # float arithmetic of another process (or machine) that computed them.
 _T_TOLERANCE = 1e-9
 
 
-def standing(plant: PlantCore) -> Samples:
-    """Every vehicle at its start, holding still, for one substep: where a vehicle that
-    never traced stands, and the inputs per vehicle (n_u) a trace carries, which depend
-    on a vehicle kind's configuration (e.g. the actuators). One step of the scenario's
-    plant, once at start-up."""
-    X = plant.initial_states()
-    plans = [hold_plan(plant, X, i, 0.0) for i in range(plant.scn.vehicles)]
-    s = plant.advance(X, 0.0, plans, plant.measure(X, 0.0))[1]
-    return Samples(s.t[:1], s.q[:1], s.u[:1], s.s[:1], s.s_dot[:1])
+def standing(vehicle: PlantVehicle) -> Samples:
+    """Every vehicle still at its start, one sample: where a vehicle that never traced
+    stands (no input, no plan: s = 0, as the plant's hold plan), and the inputs per
+    vehicle (n_u) a trace carries, which depend on a vehicle kind's configuration (e.g.
+    its actuators): the autopilot's account of the start, with nothing integrated."""
+    X = vehicle.initial_states()
+    N = len(X)
+    ref = vehicle.reference(np.zeros((vehicle.derivatives, 3, N, vehicle.n_q)))
+    held = (vehicle.offset(X, vehicle.measure(X, 0.0)),) if vehicle.navigated else ()
+    q, u = vehicle.executed(X[None], ref, *held)
+    zero = np.zeros((1, N))
+    return Samples(t=np.zeros(1), q=q, u=np.zeros_like(u), s=zero, s_dot=zero)
 
 
 @dataclass(frozen=True)
@@ -55,7 +58,7 @@ class Traces:
     metrics, as they come (not thread-safe: the caller holds a lock)."""
 
     def __init__(self, scn: Scenario, steps: int, start: Samples) -> None:
-        """`start`: `standing` of the scenario's plant."""
+        """`start`: `standing` of the scenario's vehicles."""
         self.N, self.steps, self.n_sub = scn.vehicles, steps, scn.substeps
         self._start = [
             _Sample(start.q[0, i], start.u[0, i], start.s[0, i], start.s_dot[0, i])
