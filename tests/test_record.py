@@ -45,12 +45,13 @@ def start(reference):
     return standing(plant_vehicle(reference[0]))
 
 
-def traces_of(log: RunLog) -> list[TraceMsg]:
-    """What each vehicle process of the reference run would have published."""
+def traces_of(log: RunLog, n_x: int = 3) -> list[TraceMsg]:
+    """What each vehicle process of the reference run would have published (of a
+    vehicle kind with n_x states: the unicycle's 3)."""
     out = []
     for k, (s, records) in enumerate(zip(log.samples, log.steps, strict=True)):
         for i, r in enumerate(records):
-            x = np.zeros(3)  # the state at the step's end: the observer does not use it
+            x = np.zeros(n_x)  # the state at the step's end: the observer does not use it
             out.append(
                 TraceMsg(
                     k, i, s.t, s.q[:, i], s.u[:, i], s.s[:, i], s.s_dot[:, i], x,
@@ -154,12 +155,14 @@ def test_traces_outside_the_run_or_twice_or_off_the_clock_are_refused(reference,
     assert list(traces.metrics) == [(steps - 1, 0)]
 
 
-def _publish(bus: Bus, fleet: str, log: RunLog, n: int, upto: int | None = None) -> None:
+def _publish(
+    bus: Bus, fleet: str, log: RunLog, n: int, upto: int | None = None, n_x: int = 3
+) -> None:
     """The fleet's side: every vehicle's traces of each step (vehicle 0's in reverse, as a
     vehicle that came back sends the steps it missed), the agents' metrics riding on
     their commands (of n coefficients), the last step's on their own, and some garbage."""
     steps = len(log.steps) if upto is None else upto
-    traces = [m for m in traces_of(log) if m.step < steps]
+    traces = [m for m in traces_of(log, n_x) if m.step < steps]
     late = [m for m in traces if m.vehicle == 0][::-1]
     for m in [m for m in traces if m.vehicle != 0] + late:
         bus.publish(keys.trace(fleet, m.vehicle), encode(m))
