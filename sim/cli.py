@@ -218,10 +218,11 @@ def build_parser() -> argparse.ArgumentParser:
         "summary.json, timeseries.npz and figures in --out, the plant's report with "
         "--report. It ends when every vehicle traced the last step of --duration; on "
         "Ctrl-C, SIGTERM or when no trace came for network.startup_timeout seconds it "
-        "writes the steps traced, marked incomplete.",
+        "writes the steps traced, marked incomplete. It takes the fleet's scenario and "
+        "mode arguments, as the logger does.",
     )
     _scenario_args(p)
-    p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    _mode_args(p)
     p.add_argument("--out", type=Path, required=True, help="folder for the run's files")
     p.add_argument("--report", type=Path, help="write the plant's report (JSON) here")
     _net_args(p)

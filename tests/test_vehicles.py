@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import time
@@ -246,15 +247,27 @@ def test_nobody_but_the_observer_reads_every_vehicles_state() -> None:
     assert (v.cmd, v.state, v.trace) == (keys.cmd("f", 2), keys.state("f", 2), keys.trace("f", 2))
 
 
-def test_a_fleet_on_clocks_forms_and_follows_the_path(clocked) -> None:
+def test_launch_vehicles_forms_and_the_observer_records_what_the_vehicles_flew(
+    clocked,
+) -> None:
     fleet = clocked(120.0)
-    fleet.start_all()
-    status = fleet.wait_all(timeout=120.0)
-    assert all(rc == 0 for rc in status.values()), (status, fleet.text())
+    port = fleet.scn.network.port
+    cmd = [*CLI, "launch", "marine", "--vehicles", "--speed", str(SPEED), "--duration", "120"]
+    cmd += ["--set", f"network.port={port}", "--set", f"formation.vehicles={N}"]
+    cmd += ["--out", str(fleet.out)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0 and "run complete" in done.stdout, done.stdout[-4000:]
     err, spread = _after(fleet, 60.0)
-    print(f"clocked marine, 3 vehicles: max |q~| after 60 s {err:.4f} m, s-spread {spread:.2e}")
+    print(f"launch --vehicles, 3 vehicles: max |q~| after 60 s {err:.4f} m, s-spread {spread:.2e}")
     # Lockstep's figure is 5 mm; real time on a shared machine loses some packets.
-    assert err < 0.05 and spread < 1e-2, fleet.text()
+    assert err < 0.05 and spread < 1e-2, done.stdout[-4000:]
+    # The observer wrote what the vehicles' own journals hold, step for step.
+    recorded = np.load(fleet.out / "timeseries.npz")
+    merged = np.load(fleet.tmp / "merged" / "timeseries.npz")
+    for name in ("t", "q", "s", "path_error"):
+        np.testing.assert_allclose(recorded[name], merged[name], rtol=0, atol=1e-12)
+    summary = json.loads((fleet.out / "summary.json").read_text())
+    assert summary["complete"] and summary["fleet"]["steps"] == 120
 
 
 def test_offsets_within_the_bound_are_borne_and_past_it_counted(clocked) -> None:

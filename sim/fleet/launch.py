@@ -74,7 +74,9 @@ def launch(
     `logger`, start `flotilla logger` with those extra arguments first; the run never
     depends on it. With `clock_spread` (rounds on clocks, network.timing = "clock"),
     no plant: `flotilla record` first, then `flotilla vehicle --id i` and the agents,
-    their clocks offset evenly over [-clock_spread, clock_spread] s."""
+    their clocks offset evenly over [-clock_spread, clock_spread] s. The observer, which
+    listens only to the fleet's endpoints, meets the fleet once it is up, seconds before
+    the first trace: the vehicles trace step 0 after the agents' initial rounds."""
     extra = extra or {}
     base = [sys.executable, "-m", "sim.cli"]
     if clock_spread is not None:
@@ -106,9 +108,6 @@ def launch(
             child = Child(name, _popen(cmd))
             children.append(child)
             threading.Thread(target=_pump, args=(child, out), daemon=True).start()
-            if name == _OBSERVER:
-                # It writes the run's files: the vehicles' first traces must find it.
-                _wait_for(scn, {keys.member("observer", 0)}, [child], stop)
         pids = ", ".join(f"{c.name}={c.proc.pid}" for c in [*watching, *children])
         out.write(f"flotilla launch: started {pids}\n")
         _report_ready(scn, children, stop, out)
