@@ -261,6 +261,22 @@ MUTATIONS = [
         ("tests/test_field.py::test_autopilot_flies_on_the_navigation",),
     ),
     Mutation(
+        "epoch-takes-the-later",
+        "net/clock.py",
+        "elif e < mine and self.clock.now() < mine:",
+        "elif e > mine and self.clock.now() < mine:",
+        ("tests/test_vehicles.py::test_crossing_proposals_settle_on_the_earlier",),
+    ),
+    Mutation(
+        "vehicle-navigation-of-another-row",
+        "sim/plant/core.py",
+        "fleet[self.members] = X",
+        "fleet[[0]] = X",
+        (
+            "tests/test_vehicles.py::test_a_simulated_vehicle_flies_as_its_column_of_the_fleets_plant",
+        ),
+    ),
+    Mutation(
         "wheels-accelerate-at-once",
         "sim/vehicles/unicycle.py",
         "-w.alpha_max, w.alpha_max)",
