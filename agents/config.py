@@ -121,12 +121,14 @@ class ObstacleConfig:
 @dataclass(frozen=True)
 class MissionConfig:
     """A scheduled change (`[[mission]]`): from `at` (s) on, the formation with the
-    values of `formation` changed, and the desired speed U_d `speed` (0: unchanged)
+    values of `formation` changed, the desired speed U_d `speed` (0: unchanged), and the
+    path `path`, a [path] table {kind, params} flown from its start ({}: unchanged)
     (agents.mission)."""
 
     at: float = 0.0
     formation: dict[str, object] = field(default_factory=dict)
     speed: float = 0.0
+    path: dict[str, object] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

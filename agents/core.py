@@ -19,11 +19,12 @@ from agents.admm import packet, relax
 from agents.collocation import CollocationProblem
 from agents.config import ControllerConfig
 from agents.flat import Frame, rotation
-from agents.mission import schedule, with_change
+from agents.mission import live, schedule
 from agents.paths import Path
 from agents.plausibility import Trust, judge
 from agents.problem import LocalProblem, packed, sqrt_psd
 from agents.sqp import truncated
+from net.mission import MissionMsg
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,9 @@ class Memory:
     isolated: frozenset[int] = frozenset()
     rejected: dict[int, str] = field(default_factory=dict)
     rounds: int = 0
+    # The schedule's entry (agents.mission) this memory was planned in: a step in a later
+    # one restarts what the change moves (a new speed's s and z, a new path's s at 0).
+    entry: int = 0
 
 
 @dataclass(frozen=True)
@@ -98,8 +102,8 @@ class AgentCore:
         self.cfg, self.agent, self.neighbours = cfg, agent, list(neighbours)
         self.offset = np.asarray(offset, float)
         # Scheduled formations (agents.mission): the offset of each step's start time.
-        self.schedule = schedule(cfg) if cfg.mission else None
         self.path = path
+        self.schedule = schedule(cfg, path) if cfg.mission else None
         self.problem = problem or make_problem(cfg)
         self.flat = self.problem.flat
         self.path_model = self.problem.path_model
@@ -181,12 +185,22 @@ class AgentCore:
             z = self.moved_z(mem.z, mem.S)
         else:
             s0, Y, S, z = float(mem.S[0]), mem.Y, mem.S, mem.z
-        if advance and self.problem.layout.speed and self._speed_changes(t):
-            # A new U_d (agents.mission): z holds the price of the old consensus on s,
-            # which one relaxation a step would take minutes to forget; every agent
-            # restarts it at the same step, at the consensus value ρ s of the new speed.
-            S = s0 + self.schedule.speed(t) * self.problem.s_nodes
-            z = {j: self.cfg.admm.rho * S for j in z}
+        sched = self.schedule
+        entry = sched.entry(t) if sched else 0
+        if advance and sched and entry != mem.entry:
+            new_path = sched.new_path(mem.entry, entry)
+            if new_path:
+                # A new path is flown from its start: s restarts at 0 on it.
+                s0 = 0.0
+            if new_path or (
+                self.problem.layout.speed and sched.speeds[entry] != sched.speeds[mem.entry]
+            ):
+                # A new U_d or path (agents.mission): z holds the price of the old
+                # consensus on s, which one relaxation a step would take minutes to
+                # forget; every agent restarts it at the same step, at the consensus
+                # value ρ s of the new speed, from the new s(t).
+                S = s0 + sched.speed(t) * self.problem.s_nodes
+                z = {j: self.cfg.admm.rho * S for j in z}
         frame = self.flat.frame(x)
         Y = self.flat.reframe(Y, mem.frame, frame)
 
@@ -194,8 +208,9 @@ class AgentCore:
         Rf = rotation(frame.theta, L.n_q)
         # q_d,i about the warm start S (agents.pathmodel)
         model = self.path_model
-        offset = self.schedule.at(t)[self.agent] if self.schedule else self.offset
-        qd = model.values(model.sample(self.path, s0, S), offset, frame.origin, Rf)
+        offset = sched.at(t)[self.agent] if sched else self.offset
+        path = sched.path(t) if sched else self.path
+        qd = model.values(model.sample(path, s0, S), offset, frame.origin, Rf)
         d = len(z)  # the live neighbours (see with_neighbours)
         # −zᵀs + (ρ/2) d ‖s‖² with s = σ + s0: the linear term in σ is −(z − ρ d s0)ᵀσ.
         zsum = sum(z.values(), np.zeros(L.n)) - self.cfg.admm.rho * d * s0
@@ -203,7 +218,7 @@ class AgentCore:
         sep = self.problem.separation
         extra = {"sep": sep.parameters(self.agent, published or {}, frame, t)} if sep else {}
         if L.speed:
-            extra["U_d"] = self.schedule.speed(t)
+            extra["U_d"] = sched.speed(t)
         p = L.p.pack(**qd, Qh=packed(Rf.T @ self.Q_half @ Rf), zsum=zsum, d=float(d), **extra)
 
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
@@ -248,25 +263,26 @@ class AgentCore:
         rho = self.cfg.admm.rho
         outbox = {j: packet(S, z[j], rho) for j in z}
         memory = replace(
-            mem, Y=Y, S=S, z=z, lam_g=lam_g, frame=frame, plan=plan, fallbacks=fallbacks
+            mem,
+            Y=Y,
+            S=S,
+            z=z,
+            lam_g=lam_g,
+            frame=frame,
+            plan=plan,
+            fallbacks=fallbacks,
+            entry=entry,
         )
         return StepOut(memory, plan, outbox, solve_ms, not ok, res.iterations, res.status)
 
-    def with_mission(self, step: int, formation: dict[str, object], speed: float, now: int) -> None:
-        """Fly a live change from step `step` on (agents.mission): the missions and the
-        schedule change, the problem does not. `now`: the last step done, which a change
-        may no longer move: one for it or an earlier one raises ValueError, as does a
-        formation or speed the fleet cannot take."""
-        if step <= now:
-            raise ValueError(f"step {step} is past: step {now} is done")
-        at = step * self.cfg.horizon.dt
-        missions = with_change(self.cfg, at, formation, speed, self.problem.layout.speed)
+    def with_mission(self, change: MissionMsg, now: int) -> None:
+        """Fly a live change (net.mission) from its step on (agents.mission): the
+        missions and the schedule change, the problem does not. `now`: the last step
+        done, which a change may no longer move: one for it or an earlier one raises
+        ValueError, as does a formation, speed or path the fleet cannot take."""
+        missions = live(self.cfg, change, now, self.problem.layout.speed)
         self.cfg = replace(self.cfg, mission=missions)
-        self.schedule = schedule(self.cfg)
-
-    def _speed_changes(self, t: float) -> bool:
-        dt = self.cfg.horizon.dt
-        return self.schedule.speed(t) != self.schedule.speed(t - dt)
+        self.schedule = schedule(self.cfg, self.path)
 
     def absorb(
         self,

@@ -239,6 +239,7 @@ class LocalProblem:
         r, phi_speed = residual(Y, S, ps, Qh, U_d=ps.get("U_d"))
         phi = phi_speed - ca.dot(zsum, S) + self.cfg.admm.rho / 2 * d * ca.dot(S, S)
         g, lbg, ubg = self.flat.constraints(Y)
+        screened = 0
         if self.separation:
             E = xs["E"]
             w = self.cfg.safety.penalty
@@ -250,7 +251,10 @@ class LocalProblem:
             g = ca.vertcat(ca.SX(g), gs)
             lbg = np.concatenate([lbg, np.full(gs.shape[0], -np.inf)])
             ubg = np.concatenate([ubg, np.zeros(gs.shape[0])])
-        self.solver = Solver(NlpSpec(x, p, r, phi, ca.SX(g), lbg, ubg), self.cfg.solver)
+            # Nearly always slack: each QP goes without them while its step keeps them.
+            screened = gs.shape[0]
+        spec = NlpSpec(x, p, r, phi, ca.SX(g), lbg, ubg, screened)
+        self.solver = Solver(spec, self.cfg.solver)
         self.n_g = self.solver.n_g
         # What agents.core needs of a parametrisation (see agents.collocation): s_i's
         # coefficients sit at the Greville abscissae, one shift map serves y and s, and

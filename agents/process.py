@@ -13,7 +13,6 @@ real time a plant that goes away is waited for.
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from contextlib import AbstractContextManager, ExitStack, nullcontext
 from dataclasses import dataclass
@@ -43,8 +42,7 @@ from net.hello import Hello, announce, check
 from net.link import LinkEmulator
 from net.membership import Membership
 from net.messages import AdmmMsg, CmdMsg, MetricsMsg, StateMsg
-from net.mission import MissionMsg
-from net.mission import decode as decode_mission
+from net.mission import MissionQueue
 from net.node import Node
 from net.rejected import Rejected
 
@@ -180,8 +178,7 @@ class AgentNode(Node):
         self.published = PublishedPlans(starting or {}) if slots(core.cfg) else None
         # Live mission changes as they arrived, applied at the next step boundary only,
         # so that no step's rounds see two formations.
-        self._missions: list[MissionMsg] = []
-        self._missions_lock = threading.Lock()
+        self.missions = MissionQueue(self.drops)
         self._stack = ExitStack()
 
     # -- the ports ---------------------------------------------------------------------
@@ -210,7 +207,7 @@ class AgentNode(Node):
         stack.callback(bus.subscribe(p.admm_in, on_admm).undeclare)
         if self.published is not None:
             stack.callback(bus.subscribe(p.cmds, self._on_cmd).undeclare)
-        stack.callback(bus.subscribe(keys.mission(fleet), self._on_mission).undeclare)
+        stack.callback(bus.subscribe(keys.mission(fleet), self.missions.offer).undeclare)
         self.members = Membership(bus, keys.prefix(fleet), self.drops)
         stack.callback(self.members.close)
         stack.callback(release_the_dead(bus, fleet, self.barrier).undeclare)
@@ -245,32 +242,9 @@ class AgentNode(Node):
             self.health.heard(msg.sender)
             self.barrier.offer(msg.sender, msg.step, msg.round, msg.w)
 
-    def _on_mission(self, key: str, payload: bytes) -> None:
-        try:
-            msg = decode_mission(payload)
-        except Rejected as e:
-            self.drops.count(e.reason, f"{key}: {e.detail}")
-            return
-        with self._missions_lock:
-            self._missions.append(msg)
-
     def _apply_missions(self, last: int) -> None:
         """Install the changes heard since the last boundary; `last`: the last step done."""
-        with self._missions_lock:
-            pending, self._missions = self._missions, []
-        for m in pending:
-            try:
-                self.core.with_mission(m.step, m.formation, m.speed, last)
-            except ValueError as e:
-                log.warning("agent %d: mission for step %d refused: %s", self.agent, m.step, e)
-                continue
-            log.info(
-                "agent %d: mission applied from step %d: formation %s, speed %s",
-                self.agent,
-                m.step,
-                m.formation,
-                m.speed or "unchanged",
-            )
+        self.missions.apply(partial(self.core.with_mission, now=last), f"agent {self.agent}", log)
 
     def _on_cmd(self, key: str, payload: bytes) -> None:
         # Any step: the plans of step k − 1 are still wanted at step k (agents.published).

@@ -38,6 +38,9 @@ class NlpSpec:
     g: ca.SX
     lbg: np.ndarray
     ubg: np.ndarray
+    # The last `screened` rows of g are left out of a QP while its step keeps them without
+    # them (the separation's half-planes, agents.separation: nearly always slack).
+    screened: int = 0
 
 
 # Halvings of the step before the line search gives up and takes the last one.
@@ -88,6 +91,18 @@ class Buffered:
         return self._buf.stats()
 
 
+def _qp(n: int, a: ca.Sparsity) -> ca.Function:
+    """DAQP for n variables, with constraint rows of sparsity `a` and a dense Hessian."""
+    return ca.conic(
+        "qp",
+        "daqp",
+        {"h": ca.Sparsity.dense(n, n), "a": a},
+        # DAQP's default primal tolerance (1e-6) would leave steps that violate the
+        # linearised input constraints by more than the margin FEAS_TOL.
+        {"error_on_fail": False, "daqp": {"primal_tol": 1e-11}},
+    )
+
+
 class GaussNewtonSQP:
     """Solve an `NlpSpec` from a warm start; built once, called every MPC step."""
 
@@ -103,6 +118,18 @@ class GaussNewtonSQP:
         self.lbg = np.where(wide, spec.lbg + FEAS_TOL, spec.lbg)
         self.ubg = np.where(wide, spec.ubg - FEAS_TOL, spec.ubg)
         Jg = ca.jacobian(spec.g, x)
+        # Screened rows (NlpSpec.screened): DAQP's time grows with its rows, about 0.8 µs
+        # each at this size, and the separation's 84 rows of a marine agent made its QP
+        # four times as slow while none of them was active. Each iteration first solves
+        # the QP without them, which is the full QP's solution whenever its step keeps
+        # them (a convex QP's optimum that satisfies the rows left out is optimal with
+        # them, their multipliers 0), and the full QP only when it does not. The oracle
+        # gives the kept rows' Jacobian for that QP and the screened rows' for the check.
+        self.n_kept = k = self.n_g - spec.screened
+        extra, names = [], []
+        if spec.screened:
+            extra = [Jg[:k, :], ca.densify(Jg[k:, :])]
+            names = ["Jg0", "Js"]
         oracle = ca.Function(
             "oracle",
             [x, p],
@@ -113,24 +140,28 @@ class GaussNewtonSQP:
                 Jg,
                 ca.gradient(spec.phi, x),
                 ca.densify(ca.hessian(spec.phi, x)[0]),
+                *extra,
             ],
             ["x", "p"],
-            ["r", "Jr", "g", "Jg", "grad_phi", "hess_phi"],
+            ["r", "Jr", "g", "Jg", "grad_phi", "hess_phi", *names],
         )
         merit = ca.Function(
             "merit", [x, p], [ca.dot(spec.r, spec.r), spec.g], ["x", "p"], ["rr", "g"]
         )
-        self._oracle, self._merit = Buffered(native(oracle)), Buffered(native(merit))
-        qp = ca.conic(
-            "qp",
-            "daqp",
-            {"h": ca.Sparsity.dense(self.n_x, self.n_x), "a": Jg.sparsity()},
-            # DAQP's default primal tolerance (1e-6) would leave steps that violate the
-            # linearised input constraints by more than the margin above.
-            {"error_on_fail": False, "daqp": {"primal_tol": 1e-11}},
-        )
+        self._oracle, self._merit = o, _ = Buffered(native(oracle)), Buffered(native(merit))
         # The constraint Jacobian goes from the oracle's output straight into the QP.
-        self._qp = Buffered(qp, {"a": self._oracle.out["Jg"]})
+        self._qp = q = Buffered(_qp(self.n_x, Jg.sparsity()), {"a": o.out["Jg"]})
+        self._reduced = None
+        if spec.screened:
+            # The QP without the screened rows reads the full one's arguments in place.
+            shared = {n: q.arg[n] for n in ("h", "g", "lbx", "ubx")}
+            shared |= {n: q.arg[n][:k] for n in ("lba", "uba", "lam_a0")}
+            self._reduced = Buffered(
+                _qp(self.n_x, Jg[:k, :].sparsity()), shared | {"a": o.out["Jg0"]}
+            )
+            self._Js = o.out["Js"].reshape((spec.screened, self.n_x), order="F")
+            self._screened_uba, self._screened_lba = q.arg["uba"][k:], q.arg["lba"][k:]
+            self._screened_lower = bool(np.isfinite(spec.lbg[k:]).any())
         self.max_iter, self.tol = max_iter, tol
 
     def _violation_sum(self, g: np.ndarray) -> float:
@@ -178,14 +209,18 @@ class GaussNewtonSQP:
             q.arg["lbx"][:] = lbx - x
             q.arg["ubx"][:] = ubx - x
             q.arg["lam_a0"][:] = lam_g
-            try:
-                q()
-            except RuntimeError as e:  # an ill-posed QP is reported by raising
-                return Result(x, lam_g, False, it, f"qp rejected: {e}")
-            stats = q.stats()
-            if not stats["success"]:
-                return Result(x, lam_g, False, it, f"qp failed: {stats['return_status']}")
-            d, lam_g = q.out["x"].copy(), q.out["lam_a"].copy()
+            step = self._reduced_step()
+            if step is not None:
+                d, lam_g = step
+            else:
+                try:
+                    q()
+                except RuntimeError as e:  # an ill-posed QP is reported by raising
+                    return Result(x, lam_g, False, it, f"qp rejected: {e}")
+                stats = q.stats()
+                if not stats["success"]:
+                    return Result(x, lam_g, False, it, f"qp failed: {stats['return_status']}")
+                d, lam_g = q.out["x"].copy(), q.out["lam_a"].copy()
             if not np.all(np.isfinite(d)):
                 return Result(x, lam_g, False, it, "non-finite step")
             if np.max(np.abs(d)) <= self.tol * (1.0 + np.max(np.abs(x))):
@@ -220,6 +255,29 @@ class GaussNewtonSQP:
         if self._merit_at(x, p)[2] > FEAS_TOL:
             return Result(x, lam_g, False, it, status.replace("restored", "infeasible"))
         return Result(x, lam_g, True, it, status)
+
+    def _reduced_step(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The QP's step and multipliers from the QP without the screened rows, whose
+        arguments are the full one's; None where that QP fails or its step leaves a
+        screened row."""
+        r = self._reduced
+        if r is None:
+            return None
+        try:
+            r()
+        except RuntimeError:
+            return None
+        if not r.stats()["success"]:
+            return None
+        d = r.out["x"]
+        Jd = self._Js @ d
+        if np.any(Jd > self._screened_uba) or (
+            self._screened_lower and np.any(Jd < self._screened_lba)
+        ):
+            return None
+        lam = np.zeros(self.n_g)
+        lam[: self.n_kept] = r.out["lam_a"]
+        return d.copy(), lam
 
     def _restore(
         self, x: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray, rounds: int = 4

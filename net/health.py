@@ -27,6 +27,7 @@ import numpy as np
 from net import keys
 from net.bus import Bus
 from net.drops import LOGGER_NAME, DropCounter
+from net.maps import integer, number, unpack
 from net.messages import SCHEMA_VERSION
 from net.rejected import Rejected
 
@@ -246,53 +247,21 @@ _FIELDS = frozenset(
 _FIELDS |= frozenset(_COUNTS)
 
 
-def _int(obj: dict, name: str, low: int = 0) -> int:
-    v = obj[name]
-    if type(v) is not int or v < low:
-        raise Rejected("type" if type(v) is not int else "value", f"{name}={v!r}")
-    return v
-
-
-def _num(v: object, name: str, optional: bool = False) -> float | None:
-    if v is None and optional:
-        return None
-    if type(v) not in (int, float):
-        raise Rejected("type", f"{name} must be a number, not {type(v).__name__}")
-    x = float(v)
-    if not math.isfinite(x) or x < 0:
-        raise Rejected("value", f"{name}={x}")
-    return x
-
-
 def _pair(v: object, name: str) -> tuple[float, float] | None:
     if v is None:
         return None
     if type(v) is not list or len(v) != 2:
         raise Rejected("type", f"{name} must be [p50, p99] or nil")
-    return _num(v[0], name), _num(v[1], name)
+    return number(v[0], name), number(v[1], name)
 
 
 def decode(key: str, payload: bytes) -> HealthMsg:
     """Validate a report that arrived on `key`; raises Rejected on anything else."""
-    if len(payload) > _MAX_PACKET:
-        raise Rejected("size", f"{len(payload)} bytes > {_MAX_PACKET}")
     parsed = keys.parse(key)
     if parsed.kind is not keys.Kind.HEALTH:
         raise Rejected("key", f"{parsed.kind} keys carry no health reports")
-    try:
-        obj = msgpack.unpackb(payload, raw=False, strict_map_key=True, **_LIMITS)
-    except ValueError as e:
-        raise Rejected("malformed", f"{type(e).__name__}: {e}") from None
-    if type(obj) is not dict:
-        raise Rejected("malformed", f"not a map but {type(obj).__name__}")
-    if type(obj.get("v")) is not int or obj["v"] != SCHEMA_VERSION:
-        raise Rejected("version", f"{obj.get('v')!r} != {SCHEMA_VERSION}")
-    if obj.get("T") != _TAG:
-        raise Rejected("type", f"message type {obj.get('T')!r} on a health key")
-    if obj.keys() != _FIELDS:
-        missing, extra = sorted(_FIELDS - obj.keys()), sorted(obj.keys() - _FIELDS)
-        raise Rejected("field", f"missing {missing}, unexpected {extra}")
-    if obj["role"] != parsed.role or _int(obj, "i") != parsed.ids[0]:
+    obj = unpack(payload, _TAG, _FIELDS, _LIMITS, _MAX_PACKET)
+    if obj["role"] != parsed.role or integer(obj, "i") != parsed.ids[0]:
         raise Rejected("sender", f"{obj['role']!r}/{obj['i']!r} on key {key!r}")
     rates = obj["r"]
     if type(rates) is not dict:
@@ -301,7 +270,7 @@ def decode(key: str, payload: bytes) -> HealthMsg:
     for kind, r in rates.items():
         if type(r) is not list or len(r) != 3 or type(r[0]) is not int or r[0] < 0:
             raise Rejected("type", f"rate of {kind!r} must be [keys, puts/s, bytes/s]")
-        out_rates[kind] = Rate(r[0], _num(r[1], kind), _num(r[2], kind))
+        out_rates[kind] = Rate(r[0], number(r[1], kind), number(r[2], kind))
     heard = obj["h"]
     if type(heard) is not list or len(heard) % 2:
         raise Rejected("type", "neighbours must be [j, age, ...]")
@@ -309,22 +278,22 @@ def decode(key: str, payload: bytes) -> HealthMsg:
     for j, age in zip(heard[::2], heard[1::2], strict=True):
         if type(j) is not int or j < 0:
             raise Rejected("type", f"neighbour {j!r}")
-        heard_ms[j] = _num(age, f"age of {j}", optional=True)
+        heard_ms[j] = number(age, f"age of {j}", optional=True)
     isolated = obj["iso"]
     if type(isolated) is not list or any(type(j) is not int or j < 0 for j in isolated):
         raise Rejected("type", "isolated must be a list of agent ids")
     return HealthMsg(
         role=parsed.role or "",
         id=parsed.ids[0],
-        step=_int(obj, "k", low=-1),
-        window_s=_num(obj["w"], "w") or 0.0,
-        step_hz=_num(obj["hz"], "hz") or 0.0,
+        step=integer(obj, "k", low=-1),
+        window_s=number(obj["w"], "w") or 0.0,
+        step_hz=number(obj["hz"], "hz") or 0.0,
         rates=out_rates,
         heard_ms=heard_ms,
         solve_ms=_pair(obj["sm"], "sm"),
         barrier_ms=_pair(obj["bm"], "bm"),
-        cpu_ms=_num(obj["cp"], "cp", optional=True),
-        rss_bytes=_int(obj, "rss"),
-        **{c: _int(obj, c) for c in _COUNTS},
+        cpu_ms=number(obj["cp"], "cp", optional=True),
+        rss_bytes=integer(obj, "rss"),
+        **{c: integer(obj, c) for c in _COUNTS},
         isolated=tuple(isolated),
     )

@@ -35,7 +35,7 @@ from agents.config import (
 from agents.faults import KINDS as FAULT_KINDS
 from agents.faults import ValueFault
 from agents.formation import edges, offsets
-from agents.mission import formation_at
+from agents.mission import build_path, formation_at, path_at
 from agents.nsb import NsbConfig
 from agents.nsb import check as check_control
 from agents.path_checks import inward, max_curvature, peak, place
@@ -329,11 +329,25 @@ def _vehicle_tables(data: dict) -> dict[str, object]:
 def _path_file_beside(scn: Scenario, folder: FilePath) -> Scenario:
     """A `file` path's CSV is named relative to the scenario's folder: every later
     make_path (checks, initial poses, each agent's process) gets it made absolute."""
-    name = scn.path.params.get("file")
-    if scn.path.kind != "file" or not isinstance(name, str):
-        return scn
-    params = {**scn.path.params, "file": str((folder / name).absolute())}
-    return dataclasses.replace(scn, path=dataclasses.replace(scn.path, params=params))
+
+    def beside(params: dict) -> dict:
+        name = params.get("file")
+        if not isinstance(name, str):
+            return params
+        return {**params, "file": str((folder / name).absolute())}
+
+    if scn.path.kind == "file":
+        scn = dataclasses.replace(
+            scn, path=dataclasses.replace(scn.path, params=beside(scn.path.params))
+        )
+    # A [[mission]] path's too (agents.mission).
+    missions = [
+        dataclasses.replace(m, path={**m.path, "params": beside(m.path["params"])})
+        if isinstance(m.path.get("params"), dict)
+        else m
+        for m in scn.mission
+    ]
+    return dataclasses.replace(scn, mission=missions)
 
 
 def as_data(scn: Scenario) -> dict:
@@ -449,14 +463,16 @@ def _typed(tp, value, where: str):
     raise TypeError(f"{where}: unsupported schema type {tp}")
 
 
-def _check_flyable(s: Scenario, path, offs: np.ndarray) -> None:
+def _check_flyable(
+    s: Scenario, path, offs: np.ndarray, span: tuple[float, float, float] | None = None
+) -> None:
     """The fleet against the path over the stretch the run covers, s_init to s_init +
-    U_d·duration + s_T: no slot beyond the turning radius on its side; the vehicle's own
-    limits (ControllerVehicle.feasible); a warning for a C¹ path with vehicles off its
-    centre line."""
-    U_d = s.cost.U_d
-    s0 = s.run.s_init
-    s1 = s0 + U_d * s.run.duration + s.horizon.s_T
+    U_d·duration + s_T (`span`: s0, U_d and the seconds flown, for a mission's path): no
+    slot beyond the turning radius on its side; the vehicle's own limits
+    (ControllerVehicle.feasible); a warning for a C¹ path with vehicles off its centre
+    line."""
+    s0, U_d, duration = span or (s.run.s_init, s.cost.U_d, s.run.duration)
+    s1 = s0 + U_d * duration + s.horizon.s_T
     explicit = s.formation.shape == "explicit"
     for i, o in enumerate(offs):
         g, at = peak(lambda x, o=o: inward(path, x) @ o, path, s0, s1)
@@ -523,14 +539,27 @@ def _check_obstacles(s: Scenario, need) -> None:
 
 def _check_mission(s: Scenario, need) -> None:
     last = 0.0
+    table, speed = s.path, s.cost.U_d
     for k, m in enumerate(s.mission):
         where = f"mission[{k}]"
         need(m.at > last, f"{where}.at", f"must come after {last:g} s, the change before")
         last = m.at
+        speed = m.speed or speed
         try:
-            offsets(formation_at(s.formation, m.formation), s.n_q)
+            offs = offsets(formation_at(s.formation, m.formation), s.n_q)
         except (TypeError, ValueError) as e:
             raise ScenarioError(f"{where}.formation: {e}") from None
+        if m.path:
+            try:
+                table = path_at(table, m.path)
+                path = build_path(table, s.n_q)
+            except (TypeError, ValueError) as e:
+                raise ScenarioError(f"{where}.path: {e}") from None
+            # Flown from its start for the rest of the run (agents.mission).
+            try:
+                _check_flyable(s, path, offs, (0.0, speed, max(s.run.duration - m.at, 0.0)))
+            except ScenarioError as e:
+                raise ScenarioError(f"{where}.path: {e}") from None
         need(m.speed >= 0, f"{where}.speed", "must not be negative (0: unchanged)")
         need(
             s.horizon.s_T >= m.speed * s.horizon.T,

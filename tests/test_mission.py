@@ -77,31 +77,44 @@ def test_a_live_change_is_decoded_whole_or_refused_with_its_reason() -> None:
 def test_a_live_change_is_added_to_the_schedule_or_refused() -> None:
     from agents.process import make_core
 
+    from net.mission import MissionMsg
+
     core = make_core(load("marine").controller, 0)
-    core.with_mission(40, {"shape": "line", "side": 8.0}, 0.0, now=10)
-    core.with_mission(100, {"shape": "triangle"}, 0.0, now=50)
+    core.with_mission(MissionMsg(40, {"shape": "line", "side": 8.0}, 0.0), now=10)
+    core.with_mission(MissionMsg(100, {"shape": "triangle"}, 0.0), now=50)
     assert core.schedule.times == (0.0, 40.0, 100.0)
     assert np.array_equal(core.schedule.at(39.0), triangle_offsets(20.0, 6))
     assert np.array_equal(core.schedule.at(40.0), line_offsets(8.0, 6))
     assert np.array_equal(core.schedule.at(100.0), triangle_offsets(20.0, 6))
-    for step, formation, speed, why in (
-        (50, {"shape": "line"}, 0.0, "past"),
-        (60, {"shape": "circle"}, 0.0, "unknown shape"),
-        (60, {"side": -1.0}, 0.0, "positive"),
+    for step, formation, speed, path, why in (
+        (50, {"shape": "line"}, 0.0, {}, "past"),
+        (60, {"shape": "circle"}, 0.0, {}, "unknown shape"),
+        (60, {"side": -1.0}, 0.0, {}, "positive"),
         # marine has no [[mission]] speed: U_d is no parameter of its problem.
-        (60, {}, 0.5, "parameter"),
+        (60, {}, 0.5, {}, "parameter"),
+        (60, {}, 0.0, {"kind": "spiral"}, "unknown path kind"),
+        (60, {}, 0.0, {"kind": "line", "params": {"radius": 3.0}}, "unknown parameter"),
+        (
+            60,
+            {},
+            0.0,
+            {"kind": "helix", "params": {"center": [0, 0, 1], "radius": 3, "pitch": 2}},
+            "3-D path",
+        ),
     ):
         with pytest.raises(ValueError, match=why):
-            core.with_mission(step, formation, speed, now=50)
+            core.with_mission(MissionMsg(step, formation, speed, path), now=50)
     assert core.schedule.times == (0.0, 40.0, 100.0)
 
 
 def test_a_live_speed_change_is_taken_where_u_d_is_a_parameter() -> None:
     from agents.process import make_core
 
+    from net.mission import MissionMsg
+
     core = make_core(load("marine", [LINE_TRIANGLE]).controller, 0)
     # Live from step 100: the scheduled triangle of 130 s is superseded.
-    core.with_mission(100, {"shape": "triangle"}, 0.7, now=50)
+    core.with_mission(MissionMsg(100, {"shape": "triangle"}, 0.7), now=50)
     assert core.schedule.times == (0.0, 60.0, 100.0)
     assert core.schedule.speed(99.0) == 0.5 and core.schedule.speed(100.0) == 0.7
     assert core.schedule.speed(200.0) == 0.7

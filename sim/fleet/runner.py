@@ -40,7 +40,7 @@ class Fleet:
         cfg = self.scn.controller
         self.path = make_path(cfg.path.kind, **cfg.path.params)
         self.offsets = offsets(cfg.formation, cfg.n_q)
-        self.schedule = schedule(cfg) if cfg.mission else None
+        self.schedule = schedule(cfg, self.path) if cfg.mission else None
         self.neighbours = neighbours(len(self.offsets), edges(cfg.graph, self.offsets))
 
 

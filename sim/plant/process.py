@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.core import Plan
-from agents.mission import changes_speed, with_change
+from agents.mission import changes_speed, live
 from agents.process import msg_to_plan
 from agents.roster import Change, Roster, release_the_dead
 from agents.vehicles import controller_vehicle
@@ -38,10 +38,8 @@ from net.health import Health
 from net.hello import Hello, announce, check
 from net.membership import Membership
 from net.messages import CmdMsg, MetricsMsg, StateMsg, StatusMsg
-from net.mission import MissionMsg
-from net.mission import decode as decode_mission
+from net.mission import MissionMsg, MissionQueue
 from net.node import Node
-from net.rejected import Rejected
 from sim.fleet.roles import commanders
 from sim.fleet.runner import RunLog, StepRecord
 from sim.plant import journal
@@ -173,7 +171,7 @@ class PlantNode(Node):
         )
         # Live mission changes (net.mission) as they arrived, applied at a step's start:
         # the summary then measures every vehicle against the slot it flew.
-        self._missions: list[MissionMsg] = []
+        self.missions = MissionQueue(self.drops)
         self._speed_is_parameter = changes_speed(scn.controller)
         self._stack = ExitStack()
 
@@ -188,7 +186,7 @@ class PlantNode(Node):
         stack.callback(self.health.close)
         stack.callback(bus.subscribe(p.cmd_in, self._on_cmd).undeclare)
         stack.callback(bus.subscribe(p.metrics_in, self._on_metrics).undeclare)
-        stack.callback(bus.subscribe(keys.mission(self.fleet), self._on_mission).undeclare)
+        stack.callback(bus.subscribe(keys.mission(self.fleet), self.missions.offer).undeclare)
         self.members = Membership(bus, keys.prefix(self.fleet), self.drops)
         stack.callback(self.members.close)
         stack.callback(release_the_dead(bus, self.fleet, self.cmds, self.sources).undeclare)
@@ -214,33 +212,14 @@ class PlantNode(Node):
         if msg := receive(self.decoder, self.drops, key, payload, 0):
             self._keep(msg)
 
-    def _on_mission(self, key: str, payload: bytes) -> None:
-        try:
-            msg = decode_mission(payload)
-        except Rejected as e:
-            self.drops.count(e.reason, f"{key}: {e.detail}")
-            return
-        with self._lock:
-            self._missions.append(msg)
-
     def _apply_missions(self, k: int) -> None:
         """The changes heard before step k begins, as the agents apply them (agents.mission)."""
-        with self._lock:
-            pending, self._missions = self._missions, []
-        for m in pending:
-            if m.step < k:
-                log.warning("plant: mission for step %d refused: step %d has begun", m.step, k)
-                continue
-            at = m.step * self.scn.horizon.dt
-            try:
-                missions = with_change(
-                    self.scn.controller, at, m.formation, m.speed, self._speed_is_parameter
-                )
-            except ValueError as e:
-                log.warning("plant: mission for step %d refused: %s", m.step, e)
-                continue
+
+        def install(m: MissionMsg) -> None:
+            missions = live(self.scn.controller, m, k - 1, self._speed_is_parameter)
             self.scn = replace(self.scn, mission=missions)
-            log.info("plant: mission applied from step %d: formation %s", m.step, m.formation)
+
+        self.missions.apply(install, "plant", log)
 
     # -- the run -----------------------------------------------------------------------
 

@@ -16,10 +16,10 @@ from sim.watch.verdict import describe, judge_run
 
 def desired(fleet: Fleet, s: np.ndarray, t: np.ndarray | None = None) -> np.ndarray:
     """q_d,i(s_i) = p(s_i) + R_p(s_i) Δp_i (9), on the exact path: (K, N, n_q); with a
-    `[[mission]]`, Δp_i of the formation flown at each time t (agents.mission)."""
-    R = fleet.path.rotation(s)
+    `[[mission]]`, the path and Δp_i of the formation flown at each time t (agents.mission)."""
     if fleet.schedule is not None and t is not None:
-        return fleet.path.position(s) + np.einsum("kiab,kib->kia", R, fleet.schedule.along(t))
+        return fleet.schedule.desired(s, t)
+    R = fleet.path.rotation(s)
     return fleet.path.position(s) + np.einsum("kiab,ib->kia", R, fleet.offsets)
 
 
@@ -130,6 +130,7 @@ def summarize(
                 "step": round(m.at / scn.horizon.dt),
                 "formation": m.formation,
                 "speed": m.speed,
+                "path": m.path,
             }
             for m in scn.mission
         ]
