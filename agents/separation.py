@@ -155,6 +155,24 @@ class Separation:
             s += 1
         return par.ravel()
 
+    def kept(
+        self, agent: int, plans: dict[int, Plan], own: Plan, t: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The half-planes that agent `agent`'s plan `own`, issued at t, was drawn against
+        (those of `parameters`, from the same `plans`), in the world frame: unit normals
+        (slots, intervals, n_q) and bounds (slots, intervals), a·q ≤ b, and the margin of
+        the plan's hull on each, max over the piece's coefficients of a·P − b (≤ 0: kept;
+        near 0: active). Unused slots have a normal of 0. For the Rerun view."""
+        par = self.parameters(agent, plans, own.frame, t).reshape(self.slots, self.intervals, -1)
+        a, b = par[..., : self.n_q], par[..., -1]
+        P = self._refine @ np.asarray(self._positions(own.Y))  # the hull, in own's frame
+        margin = np.full(b.shape, -np.inf)
+        for i, c in self.rows:
+            margin[:, i] = np.maximum(margin[:, i], a[:, i] @ P[c] - b[:, i])
+        R = rotation(own.frame.theta, self.n_q)
+        world = a @ R.T  # a·R^T(q − o) ≤ b: (R a)·q ≤ b + (R a)·o
+        return world, b + world @ own.frame.origin, margin
+
 
 def _tie(agent: int, other: int, n_q: int) -> np.ndarray:
     """The normal for two plans at one point: along x, opposite for the two agents."""

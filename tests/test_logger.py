@@ -578,3 +578,26 @@ def test_the_logger_draws_the_slots_of_a_live_mission_from_its_step(tmp_path: Pa
     assert np.array_equal(plan.at(4.0), triangle_offsets(20.0, N))
     assert np.array_equal(plan.at(5.0), line_offsets(8.0, N))
     assert logger.drops.snapshot().get("malformed") == 1
+
+
+def test_the_logger_draws_the_active_half_planes_and_a_mission_path(tmp_path: Path) -> None:
+    """The separation's half-planes that bind a plan (agents.separation, the agents' own
+    function over the plans the logger hears), and a [[mission]] path from its step."""
+    path = 'mission=[{at=8.0, path={kind="line", params={start=[0.0, 0.0], heading=0.0}}}]'
+    scn = load("marine", ["safety.separation=2.2", path])
+    steps = 12
+    rec, _ = open_recording(scn, Sinks(save=tmp_path / "s.rrd"))
+    logger = FleetLogger(scn, rec, steps * scn.horizon.dt)
+    run_shells(scn, steps, tmp_path / "run", [logger.attach])
+    rec.disconnect()
+    assert logger.logged == list(range(steps))
+    rows = read_rrd(tmp_path / "s.rrd")
+    drawn = by_step(rows["/plane/constraints"], "LineStrips2D:strips")
+    assert sorted(drawn) == list(range(steps))
+    # The crowded start binds the plans (docs/design.md, "Separation"): segments of 2 points.
+    assert sum(len(v) for v in drawn.values()) > 0
+    assert all(np.shape(seg) == (2, 2) for v in drawn.values() for seg in v)
+    (k, row), *_ = rows["/plane/mission_path"]
+    assert k == 8
+    line = np.array(row["LineStrips2D:strips"][0])
+    assert np.allclose(line[:, 1], 0.0) and line[0, 0] == 0.0

@@ -1,9 +1,10 @@
-"""`flotilla mission SCENARIO --formation SHAPE`: a live mission change for a running fleet.
+"""`flotilla mission SCENARIO --formation SHAPE` (`--side`, `--speed`, `--path KIND
+--path-params TABLE`): a live mission change for a running fleet.
 
 It learns the fleet's step from the plant's health report (net.health), announces the
 change for that step plus `--lead` on the mission key (net.mission) and exits. Every
 agent and the plant apply it at that step's start (agents.mission), so the fleet never
-flies two formations at once: the lead must cover the report's age (up to a period,
+flies two formations or two paths at once: the lead must cover the report's age (up to a period,
 net.health.PERIOD_S) and the packet's way to the last process, in steps of the fleet's
 rate.
 """
@@ -13,9 +14,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 import sys
 import threading
 import time
+import tomllib
 from collections.abc import Callable
 
 from agents.config import MissionConfig
@@ -41,10 +44,11 @@ def add_parser(
 ) -> None:
     p = sub.add_parser(
         "mission",
-        help="change a running fleet's formation or speed, at one step for all",
-        description="Announce a formation or speed change to a running fleet: every agent "
-        "and the plant apply it at the fleet's current step plus --lead, and it prints "
-        "which. It exits with status 3 when no fleet answers within --timeout.",
+        help="change a running fleet's formation, speed or path, at one step for all",
+        description="Announce a formation, speed or path change to a running fleet: every "
+        "agent and the plant apply it at the fleet's current step plus --lead, and it "
+        "prints which. A new path is flown from its start (s = 0 on it). It exits with "
+        "status 3 when no fleet answers within --timeout.",
     )
     scenario_args(p)
     net_args(p)
@@ -55,6 +59,17 @@ def add_parser(
         type=float,
         default=0.0,
         help="the new U_d, m/s (needs a scenario started with a [[mission]] speed)",
+    )
+    p.add_argument(
+        "--path",
+        metavar="KIND",
+        help="the new path's kind, as the scenario's [path] kind (line, circle, route, ...)",
+    )
+    p.add_argument(
+        "--path-params",
+        metavar="TABLE",
+        help="the new path's parameters, as the scenario's [path] params, a TOML inline "
+        "table: '{start = [60.0, 14.0], heading = -0.3}' (default {}: the kind's defaults)",
     )
     p.add_argument(
         "--lead",
@@ -72,7 +87,32 @@ def lead_steps(step_hz: float) -> int:
     return max(_MIN_LEAD, math.ceil((PERIOD_S + _MARGIN_S) * step_hz))
 
 
-def change(scn: Scenario, step: int, formation: dict[str, object], speed: float) -> Scenario:
+def path_change(kind: str | None, params: str | None) -> dict[str, object]:
+    """--path and --path-params as a mission's `path` ({kind, params}; {} for neither); a
+    `file` parameter is made absolute, as the loader makes the scenario's."""
+    if kind is None and params is None:
+        return {}
+    out: dict[str, object] = {} if kind is None else {"kind": kind}
+    if params is not None:
+        try:
+            table = tomllib.loads(f"v = {params}")["v"]
+        except tomllib.TOMLDecodeError as e:
+            raise ScenarioError(f"--path-params: not a TOML inline table: {e}") from None
+        if not isinstance(table, dict):
+            raise ScenarioError(f"--path-params: a TOML inline table {{...}}, got {params!r}")
+        if isinstance(table.get("file"), str):
+            table["file"] = os.path.abspath(table["file"])
+        out["params"] = table
+    return out
+
+
+def change(
+    scn: Scenario,
+    step: int,
+    formation: dict[str, object],
+    speed: float,
+    path: dict[str, object] | None = None,
+) -> Scenario:
     """The scenario with the change from `step` on; ScenarioError names what the loader
     (and so every agent) would refuse."""
     if speed and not changes_speed(scn.controller):
@@ -82,7 +122,8 @@ def change(scn: Scenario, step: int, formation: dict[str, object], speed: float)
         )
     at = step * scn.horizon.dt
     earlier = [m for m in scn.mission if m.at < at]
-    changed = dataclasses.replace(scn, mission=[*earlier, MissionConfig(at, formation, speed)])
+    entry = MissionConfig(at, formation, speed, dict(path or {}))
+    changed = dataclasses.replace(scn, mission=[*earlier, entry])
     check(changed)
     return changed
 
@@ -120,13 +161,14 @@ def main(args: argparse.Namespace) -> int:
         formation["shape"] = args.formation
     if args.side is not None:
         formation["side"] = args.side
-    if not formation and not args.speed:
-        raise ScenarioError("say what changes: --formation, --side or --speed")
+    path = path_change(args.path, args.path_params)
+    if not formation and not args.speed and not path:
+        raise ScenarioError("say what changes: --formation, --side, --speed or --path")
     if args.lead is not None and args.lead < 1:
         raise ScenarioError(f"--lead: at least 1 step, got {args.lead}")
     # What the step does not change is refused before the fleet is looked for: the
     # change as if from the first step after the start.
-    change(scn, 1, formation, args.speed)
+    change(scn, 1, formation, args.speed, path)
     try:
         cfg = zenoh_config(scn, None, args.mode, args.listen, args.connect, OPERATOR_USER)
     except KeyError:
@@ -155,16 +197,17 @@ def main(args: argparse.Namespace) -> int:
             members.close()
         lead = args.lead if args.lead is not None else lead_steps(report.step_hz)
         step = report.step + lead
-        change(scn, step, formation, args.speed)  # refused before anything is sent
-        bus.publish(keys.mission(scn.run.fleet), encode(MissionMsg(step, formation, args.speed)))
+        change(scn, step, formation, args.speed, path)  # refused before anything is sent
+        msg = MissionMsg(step, formation, args.speed, path)
+        bus.publish(keys.mission(scn.run.fleet), encode(msg))
         # Zenoh sends in the background: give the put its way out before the session ends.
         time.sleep(0.5)
     finally:
         bus.close()
-    what = ", ".join(f"{k} {v}" for k, v in formation.items())
-    if args.speed:
-        what = f"{what}, speed {args.speed:g}" if what else f"speed {args.speed:g}"
     t = step * scn.horizon.dt
     now = report.step
-    print(f"flotilla mission: {what} from step {step} (t = {t:g} s), the fleet at step {now}")
+    print(
+        f"flotilla mission: {msg.describe()} from step {step} (t = {t:g} s), "
+        f"the fleet at step {now}"
+    )
     return 0

@@ -40,16 +40,19 @@ from matplotlib import colormaps
 from agents.command import command_basis
 from agents.config import ObstacleConfig
 from agents.flat import Frame
-from agents.mission import changes_speed, schedule, with_change
+from agents.mission import changes_speed, live, schedule
+from agents.problem import make_flat
+from agents.process import msg_to_plan
+from agents.separation import Separation, slots
 from net import keys
 from net.bus import Bus, Subscription, Token, ZenohBus
 from net.codec import Decoder, receive
 from net.drops import DropCounter
 from net.health import Health
 from net.messages import CmdMsg, MetricsMsg, StateMsg, StatusMsg
-from net.mission import decode as decode_mission
-from net.rejected import Rejected
+from net.mission import MissionMsg, MissionQueue
 from net.session import ZenohConfig
+from sim.fleet.initial import starting_plans
 from sim.fleet.runner import Fleet
 from sim.preflight import StartupError
 from sim.scenario import Scenario
@@ -73,6 +76,8 @@ _QUIET_S, _QUIET_MAX_S = 0.3, 3.0
 # Rows wait at most this long (s) before they are logged and flushed: what a killed
 # logger can lose, and the delay a live viewer shows.
 _SEND_S = 0.1
+# m: a half-plane this close to its plan's hull is drawn as active.
+_ACTIVE = 0.01
 _METRICS = ("solve_ms", "barrier_ms", "bytes_sent", "cpu_ms", "truncated")
 
 
@@ -224,7 +229,18 @@ class StepLogger:
         self._metric_steps: list[int] = []
         self._metric_rows: defaultdict[str, list] = defaultdict(list)
         self.verdict = Monitor(scn.verdict, self.N)
+        # The active half-planes (agents.separation), drawn in the plane from the plans of
+        # the step before, as every agent drew its own, with the agents' own function.
+        cfg = scn.controller
+        self.separation = (
+            Separation(make_flat(cfg), cfg, slots(cfg)) if slots(cfg) and self.n_q == 2 else None
+        )
+        self._previous = starting_plans(scn) if self.separation else {}
+        self._duration = duration
         self._static(duration)
+        for m in scn.mission:  # the scheduled paths (live ones: FleetLogger._on_mission)
+            if m.path:
+                self.new_path(round(m.at / self.dt))
 
     def _static(self, duration: float) -> None:
         rec, N = self.rec, self.N
@@ -281,6 +297,22 @@ class StepLogger:
             )
         if outlines := [_outline(o, self.n_q) for o in self.fleet.scn.obstacles]:
             rec.log(f"{root}/obstacles", Strips(outlines, colors=red), static=True)
+        if self.separation is not None:
+            rec.log(f"{root}/constraints", Strips.from_fields(radii=[0.15]), static=True)
+
+    def new_path(self, k: int) -> None:
+        """A mission's path (agents.mission), drawn from step k on, from its start."""
+        path = self.fleet.schedule.path(k * self.dt)
+        left = max(self._duration - k * self.dt, 0.0)
+        s = np.linspace(
+            0.0, self.scn.cost.U_d * left + 100.0, max(2, round((left + 100.0) * _PATH_DENSITY))
+        )
+        self.rec.set_time("step", sequence=k)
+        self.rec.set_time("sim_time", duration=k * self.dt)
+        self.rec.log(
+            f"{self._root}/mission_path",
+            self._strips([path.position(s)], colors=[[90, 90, 90]]),
+        )
 
     def controlled_point(self, x: np.ndarray) -> np.ndarray:
         """q_i(t_k), as the plant computes it (sim.vehicles)."""
@@ -323,6 +355,8 @@ class StepLogger:
             i, j = np.unravel_index(int(np.argmin(d)), d.shape)
             row["closest"].append(np.stack([q[i], q[j]]))
             row["closest_m"].append(d[i, j])
+        if self.separation is not None:
+            row["constraints"].append(self._constraints(k, plans))
         for p in plans:
             if p.fallback:
                 self.event(k, f"agent {p.sender}: solver failed, previous plan re-issued", "WARN")
@@ -331,6 +365,28 @@ class StepLogger:
             agents = ", ".join(str(a) for a in f.agents)
             level = "ERROR" if f.status == "diverged" else "WARN"
             self.event(k, f"run {f.status}: {f.rule} (agents {agents})", level)
+
+    def _constraints(self, k: int, plans: list[CmdMsg]) -> list[tuple[np.ndarray, int]]:
+        """The active half-planes of step k's plans, drawn against the plans before them:
+        for each, a segment of its boundary by the vehicle, and the vehicle."""
+        sep, t = self.separation, k * self.dt
+        own = {p.sender: msg_to_plan(p) for p in plans}
+        out = []
+        half = 1.5 * max(sep.d, sep.clearance, 1.0)
+        for i, plan in own.items():
+            if plan.step != k:
+                continue  # a stand-in or a fallback: not planned against these
+            a, b, margin = sep.kept(i, {**self._previous, i: self._previous.get(i, plan)}, plan, t)
+            c = sep.positions(plan, t)
+            for slot, piece in zip(*np.nonzero(margin > -_ACTIVE), strict=True):
+                n = a[slot, piece]
+                if not n.any():
+                    continue
+                on = c[piece] - (n @ c[piece] - b[slot, piece]) * n
+                along = np.array([-n[1], n[0]]) * half
+                out.append((np.stack([on - along, on + along]), i))
+        self._previous = own
+        return out
 
     def log_metrics(self, k: int, metrics: list[MetricsMsg | None]) -> None:
         """Buffer one step's metrics; an agent whose metrics never came is a gap (NaN)."""
@@ -385,6 +441,12 @@ class StepLogger:
                 rec.send_columns(name, indexes=idx, columns=scalars(name))
             spread = rr.Scalars.columns(scalars=np.asarray(row["spread"]))
             rec.send_columns("consensus/spread", indexes=idx, columns=spread)
+            if self.separation is not None:
+                per = [len(c) for c in row["constraints"]]
+                segments = [seg for c in row["constraints"] for seg, _ in c]
+                colours = _colours(N)[[i for c in row["constraints"] for _, i in c]]
+                columns = self._strips.columns(strips=segments, colors=colours)
+                rec.send_columns(f"{root}/constraints", indexes=idx, columns=columns.partition(per))
             if row["closest"]:
                 rec.send_columns(f"{root}/closest", indexes=idx, columns=strips("closest", once))
                 closest = rr.Scalars.columns(scalars=np.asarray(row["closest_m"]))
@@ -443,6 +505,7 @@ class FleetLogger:
         h = scn.horizon
         self.decoder = Decoder(scn.n_q, self.rows.basis.n, scn.state_size)
         self.drops = DropCounter(log)
+        self._missions = MissionQueue(self.drops)
         self._degree, self._horizon = self.rows.basis.degree, h.T
         self._inbox: queue.SimpleQueue[tuple[str, bytes] | None] = queue.SimpleQueue()
         self._pending: dict[int, _Pieces] = {}
@@ -544,25 +607,18 @@ class FleetLogger:
     # -- the core ----------------------------------------------------------------------
 
     def _on_mission(self, key: str, payload: bytes) -> None:
-        try:
-            m = decode_mission(payload)
-        except Rejected as e:
-            self.drops.count(e.reason, f"{key}: {e.detail}")
-            return
-        # A step logged already was drawn with the slots it had; the plant refuses such
-        # a change as well.
-        if m.step <= self.last:
-            log.warning("logger: mission for step %d refused: step %d is logged", m.step, self.last)
-            return
-        at = m.step * self._scn.horizon.dt
-        try:
-            ctl = self._scn.controller
-            missions = with_change(ctl, at, m.formation, m.speed, self._speed_is_parameter)
-        except ValueError as e:
-            log.warning("logger: mission for step %d refused: %s", m.step, e)
-            return
-        self._scn = replace(self._scn, mission=missions)
-        self.rows.fleet.schedule = schedule(self._scn.controller)
+        """A step logged already was drawn with the slots it had; the plant refuses such a
+        change as well."""
+
+        def install(m: MissionMsg) -> None:
+            missions = live(self._scn.controller, m, self.last, self._speed_is_parameter)
+            self._scn = replace(self._scn, mission=missions)
+            self.rows.fleet.schedule = schedule(self._scn.controller, self.rows.fleet.path)
+            if m.path:
+                self.rows.new_path(m.step)
+
+        self._missions.offer(key, payload)
+        self._missions.apply(install, "logger", log)
 
     def _handle(self, key: str, payload: bytes) -> None:
         if key == self._mission_key:
