@@ -187,11 +187,14 @@ class AgentCore:
             s0, Y, S, z = float(mem.S[0]), mem.Y, mem.S, mem.z
         sched = self.schedule
         entry = sched.entry(t) if sched else 0
+        trust = mem.trust
         if advance and sched and entry != mem.entry:
             new_path = sched.new_path(mem.entry, entry)
             if new_path:
-                # A new path is flown from its start: s restarts at 0 on it.
-                s0 = 0.0
+                # A new path is flown from its start: s restarts at 0 on it, and the
+                # neighbours' packets, which the checks compare with the last accepted
+                # one's disagreement on s, are judged afresh (agents.plausibility).
+                s0, trust = 0.0, {}
             if new_path or (
                 self.problem.layout.speed and sched.speeds[entry] != sched.speeds[mem.entry]
             ):
@@ -272,6 +275,7 @@ class AgentCore:
             plan=plan,
             fallbacks=fallbacks,
             entry=entry,
+            trust=trust,
         )
         return StepOut(memory, plan, outbox, solve_ms, not ok, res.iterations, res.status)
 

@@ -76,7 +76,6 @@ def test_a_live_change_is_decoded_whole_or_refused_with_its_reason() -> None:
 
 def test_a_live_change_is_added_to_the_schedule_or_refused() -> None:
     from agents.process import make_core
-
     from net.mission import MissionMsg
 
     core = make_core(load("marine").controller, 0)
@@ -109,7 +108,6 @@ def test_a_live_change_is_added_to_the_schedule_or_refused() -> None:
 
 def test_a_live_speed_change_is_taken_where_u_d_is_a_parameter() -> None:
     from agents.process import make_core
-
     from net.mission import MissionMsg
 
     core = make_core(load("marine", [LINE_TRIANGLE]).controller, 0)
@@ -118,3 +116,24 @@ def test_a_live_speed_change_is_taken_where_u_d_is_a_parameter() -> None:
     assert core.schedule.times == (0.0, 60.0, 100.0)
     assert core.schedule.speed(99.0) == 0.5 and core.schedule.speed(100.0) == 0.7
     assert core.schedule.speed(200.0) == 0.7
+
+
+def test_a_path_change_restarts_s_on_the_new_path_and_the_fleet_forms_on_it(tmp_path) -> None:
+    """[[mission]] path: from 60 s every agent flies the line from its start (s = 0 on it),
+    the plant measures against it, and the fleet forms there with the separation kept."""
+    line = {"start": [57.0, 14.0], "heading": -0.3}
+    change = 'mission=[{at=60.0, path={kind="line", params={start=[57.0, 14.0], heading=-0.3}}}]'
+    scn = load("marine", ["safety.separation=2.2", change, "run.duration=140"])
+    summary = write_run(scn, simulate(scn), tmp_path)
+    ts = np.load(tmp_path / "timeseries.npz")
+    t, s, q_d = ts["t"], ts["s"], ts["q_d"]
+    assert s[t < 60.0].max() > 55.0 and np.abs(s[(t >= 60.0) & (t < 60.05)]).max() < 0.1
+    heading = np.array([np.cos(-0.3), np.sin(-0.3)])
+    normal = np.array([-heading[1], heading[0]])
+    bary = q_d[t >= 60.0].mean(axis=1) - np.asarray(line["start"])
+    assert np.abs(bary @ normal).max() < 1e-9  # the slots' barycentre is on the line
+    err = ts["path_error"].max(axis=1)
+    assert err[(t >= 120.0)].max() <= 0.01
+    assert summary["fleet"]["min_separation"]["distance"] >= 2.2 - 0.01
+    assert summary["missions"][0]["path"] == {"kind": "line", "params": line}
+    assert summary["fleet"]["fallbacks"] == 0

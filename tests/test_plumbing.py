@@ -395,6 +395,13 @@ def _mission_speed(r: Run) -> None:
     assert r.a["s_dot"][late].mean() < base().a["s_dot"][late].mean() - 0.05
 
 
+def _mission_path(r: Run) -> None:
+    """The same run until the change; from then on s restarts on the new path."""
+    before = r.a["t"] < 10.0
+    assert np.array_equal(r.a["q"][before], base().a["q"][before])
+    assert np.abs(r.a["s"][~before]).min() < 0.1 < base().a["s"][~before].min()
+
+
 CASES: dict[str, tuple[tuple[str, ...], Check]] = {
     "run.duration": (("run.duration=12",), _duration),
     "run.s_init": (("run.s_init=30.0", "initial.positions=[]"), _s_init),
@@ -471,6 +478,10 @@ CASES: dict[str, tuple[tuple[str, ...], Check]] = {
     "mission.at": ((LINE_AT_10,), _mission_at),
     "mission.formation": (("mission=[{at=10.0, formation={side=10.0}}]",), _mission_formation),
     "mission.speed": (("mission=[{at=10.0, speed=0.5}]",), _mission_speed),
+    "mission.path": (
+        ('mission=[{at=10.0, path={kind="line", params={start=[5.0, 4.0], heading=0.4}}}]',),
+        _mission_path,
+    ),
 }
 for _key, _bound in {"u1_min": 0.5, "u1_max": 1.2, "u2_min": -0.2, "u2_max": 0.2}.items():
     CASES[f"unicycle.{_key}"] = ((f"unicycle.{_key}={_bound}",), _unicycle(_key, _bound))
