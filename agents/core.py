@@ -26,6 +26,9 @@ from agents.problem import LocalProblem, packed, sqrt_psd
 from agents.sqp import truncated
 from net.mission import MissionMsg
 
+# Rounds after a new path (agents.mission) in which the packet checks' jump rule rests.
+REGROUP_ROUNDS = 5
+
 
 @dataclass(frozen=True)
 class Plan:
@@ -62,6 +65,9 @@ class Memory:
     # The schedule's entry (agents.mission) this memory was planned in: a step in a later
     # one restarts what the change moves (a new speed's s and z, a new path's s at 0).
     entry: int = 0
+    # Until this round the packet checks' jump rule rests (agents.plausibility): the
+    # regroup after a new path moves the fleet's s apart by more than a round allows.
+    regroup_until: int = 0
 
 
 @dataclass(frozen=True)
@@ -187,14 +193,19 @@ class AgentCore:
             s0, Y, S, z = float(mem.S[0]), mem.Y, mem.S, mem.z
         sched = self.schedule
         entry = sched.entry(t) if sched else 0
-        trust = mem.trust
+        trust, regroup_until = mem.trust, mem.regroup_until
         if advance and sched and entry != mem.entry:
             new_path = sched.new_path(mem.entry, entry)
             if new_path:
-                # A new path is flown from its start: s restarts at 0 on it, and the
-                # neighbours' packets, which the checks compare with the last accepted
-                # one's disagreement on s, are judged afresh (agents.plausibility).
+                # A new path is flown from its start: s restarts at 0 on it. The
+                # neighbours' packets are judged afresh (the checks compare each with
+                # the last accepted one's disagreement on s, which was the old path's),
+                # and for REGROUP_ROUNDS without the jump rule: measured, the honest
+                # packets of a fleet 70 m from the new path's start jump by 0.18 s_T
+                # in the round after the change, 0.11 s_T in the next, then less than
+                # 0.07 s_T (docs/design.md, "Scheduled formation changes").
                 s0, trust = 0.0, {}
+                regroup_until = mem.rounds + REGROUP_ROUNDS
             if new_path or (
                 self.problem.layout.speed and sched.speeds[entry] != sched.speeds[mem.entry]
             ):
@@ -276,6 +287,7 @@ class AgentCore:
             fallbacks=fallbacks,
             entry=entry,
             trust=trust,
+            regroup_until=regroup_until,
         )
         return StepOut(memory, plan, outbox, solve_ms, not ok, res.iterations, res.status)
 
@@ -305,7 +317,10 @@ class AgentCore:
             trust = dict(trust)
             rho, s_T = self.cfg.admm.rho, self.cfg.horizon.s_T
             for j in sorted(inbox.keys() & mem.z.keys()):
-                reason, trust[j] = judge(inbox[j], mem.S, trust.get(j, Trust()), r, rho, s_T)
+                known = trust.get(j, Trust())
+                if r <= mem.regroup_until:  # the window and frozen rules only
+                    known = replace(known, ref_e=None)
+                reason, trust[j] = judge(inbox[j], mem.S, known, r, rho, s_T)
                 if reason is not None:
                     rejected[j] = reason
             for j in sorted(forged & mem.z.keys()):

@@ -31,17 +31,44 @@ def mission(port: int, *args: str) -> int:
     return int(re.search(r"from step (\d+)", done.stdout).group(1))
 
 
+def launch_marine(tmp_path: Path, port: int, duration: float) -> tuple[subprocess.Popen, Path]:
+    """A real-time marine fleet with the separation, ten steps a second, writing its
+    outputs to tmp_path/run; the launch and its log."""
+    args = ["marine", "--set", f"network.port={port}", "--set", f"safety.separation={SEPARATION}"]
+    args += ["--realtime", "--speed", "10", "--duration", f"{duration:g}"]
+    log = tmp_path / "launch.log"
+    launch = subprocess.Popen(
+        [*CLI, "launch", *args, "--out", str(tmp_path / "run")],
+        stdout=log.open("w"),
+        stderr=subprocess.STDOUT,
+    )
+    return launch, log
+
+
+def applied(text: str) -> dict[int, set[str]]:
+    """The processes that logged a mission applied, by the step they applied it from."""
+    out: dict[int, set[str]] = {}
+    for who, step in APPLIED.findall(text):
+        out.setdefault(int(step), set()).add(who)
+    return out
+
+
+def closest(q: np.ndarray) -> float:
+    """The least distance between two controlled points over the run."""
+    gaps = np.linalg.norm(q[:, :, None] - q[:, None], axis=-1)
+    gaps[:, np.arange(q.shape[1]), np.arange(q.shape[1])] = np.inf
+    return float(gaps.min())
+
+
+EVERYONE = {"plant", *(f"agent {i}" for i in range(6))}
+
+
 def test_a_live_triangle_line_triangle_is_flown_by_every_process_at_the_same_step(
     tmp_path: Path,
 ) -> None:
     port = free_port_base(8)
     out = tmp_path / "run"
-    args = ["marine", "--set", f"network.port={port}", "--set", f"safety.separation={SEPARATION}"]
-    args += ["--realtime", "--speed", "10", "--duration", "260", "--out", str(out)]
-    log = tmp_path / "launch.log"
-    launch = subprocess.Popen(
-        [*CLI, "launch", *args], stdout=log.open("w"), stderr=subprocess.STDOUT
-    )
+    launch, log = launch_marine(tmp_path, port, 260)
     try:
         scn = load("marine", [f"network.port={port}"])
         bus = ZenohBus.open(zenoh_config(scn, None))
@@ -63,11 +90,7 @@ def test_a_live_triangle_line_triangle_is_flown_by_every_process_at_the_same_ste
             launch.kill()
             launch.wait()
     text = log.read_text()
-    applied: dict[int, set[str]] = {}
-    for who, step in APPLIED.findall(text):
-        applied.setdefault(int(step), set()).add(who)
-    everyone = {"plant", *(f"agent {i}" for i in range(6))}
-    assert applied == {line: everyone, triangle: everyone}, text[-3000:]
+    assert applied(text) == {line: EVERYONE, triangle: EVERYONE}, text[-3000:]
     assert triangle - line >= 60, (line, triangle)
     # Every agent (and the plant, whose packets come on other keys) dropped the garbage.
     assert len(re.findall(r"agent \d: dropped \{[^}]*'malformed': 1", text)) == 6, text[-3000:]
@@ -76,9 +99,7 @@ def test_a_live_triangle_line_triangle_is_flown_by_every_process_at_the_same_ste
     assert [m["step"] for m in summary["missions"]] == [line, triangle]
     ts = np.load(out / "timeseries.npz")
     t, q, q_d = ts["t"], ts["q"], ts["q_d"]
-    gaps = np.linalg.norm(q[:, :, None] - q[:, None], axis=-1)
-    gaps[:, np.arange(6), np.arange(6)] = np.inf
-    assert gaps.min() >= SEPARATION - 0.01, gaps.min()
+    assert closest(q) >= SEPARATION - 0.01, closest(q)
     err = np.linalg.norm(q - q_d, axis=-1).max(axis=1)
     dt = scn.horizon.dt
     for step, end in ((line, triangle), (triangle, None)):
@@ -88,7 +109,7 @@ def test_a_live_triangle_line_triangle_is_flown_by_every_process_at_the_same_ste
         print(f"from step {step}: within 1 cm after {reached[0] - step * dt:.1f} s")
         if end is not None:
             assert reached[0] < end * dt
-    print(f"min separation {gaps.min():.3f} m")
+    print(f"min separation {closest(q):.3f} m")
 
 
 def test_mission_says_in_one_line_when_no_fleet_answers_or_the_speed_cannot_change() -> None:
@@ -104,3 +125,41 @@ def test_mission_says_in_one_line_when_no_fleet_answers_or_the_speed_cannot_chan
     done = subprocess.run([*base, "--speed", "0.5"], capture_output=True, text=True)
     assert done.returncode == 2 and "U_d is a parameter" in done.stderr, done.stderr
     assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+
+
+def test_a_live_path_change_is_flown_by_every_process_from_the_same_step(tmp_path: Path) -> None:
+    """`flotilla mission --path line --path-params {...}`: every agent and the plant fly
+    the new path from the announced step, from its start (s = 0 on it), and the fleet
+    forms on it while the separation holds."""
+    port = free_port_base(8)
+    out = tmp_path / "run"
+    launch, log = launch_marine(tmp_path, port, 220)
+    # Ahead of the fleet, wherever it is on the sine then: it flies on to the line's start.
+    params = "{start = [110.0, 0.0], heading = 0.0}"
+    try:
+        step = mission(port, "--path", "line", "--path-params", params, "--lead", "40")
+        assert launch.wait(120) == 0, log.read_text()[-3000:]
+    finally:
+        if launch.poll() is None:
+            launch.kill()
+            launch.wait()
+    text = log.read_text()
+    assert applied(text) == {step: EVERYONE}, text[-3000:]
+    assert "isolates" not in text, text[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    (m,) = summary["missions"]
+    assert m["step"] == step
+    assert m["path"] == {"kind": "line", "params": {"start": [110.0, 0.0], "heading": 0.0}}
+    ts = np.load(out / "timeseries.npz")
+    t, q, q_d, s = ts["t"], ts["q"], ts["q_d"], ts["s"]
+    at = step * load("marine").horizon.dt
+    after = t >= at
+    # s restarts on the new path, and the slots are on it: the line y = 0 from x = 110.
+    assert np.abs(s[after][0]).max() < 0.5
+    assert np.abs(q_d[after].mean(axis=1)[:, 1]).max() < 1e-6
+    assert (q_d[after].mean(axis=1)[:, 0] >= 110.0 - 1e-6).all()
+    err = np.linalg.norm(q - q_d, axis=-1).max(axis=1)
+    reached = t[after & (err <= 0.01)]
+    assert reached.size and reached[0] - at <= 90.0, err[after].min()
+    assert closest(q) >= SEPARATION - 0.01, closest(q)
+    print(f"path from step {step}: within 1 cm after {reached[0] - at:.1f} s, {closest(q):.3f} m")
