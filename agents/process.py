@@ -43,7 +43,7 @@ from net.hello import Hello, announce, check
 from net.link import LinkEmulator
 from net.membership import Membership
 from net.messages import AdmmMsg, CmdMsg, MetricsMsg, StateMsg
-from net.mission import MissionQueue
+from net.mission import MissionMsg, MissionQueue
 from net.node import Node
 from net.rejected import Rejected
 
@@ -171,6 +171,8 @@ class AgentNode(Node):
         self.wire = WIRE_DTYPES[encoding]
         self.agent, self.nbrs = core.agent, core.neighbours
         self.rounds, self.clock = timing.rounds, timing.clock
+        self._name = f"agent {self.agent}"  # as the logs name it
+        self._last_done = -1  # the last step done, when the missions heard are installed
         self._epoch: float | None = None  # with rounds on clocks, once agreed
         self.ports = AgentPorts.of(fleet, self.agent, self.nbrs, self.rounds is not None)
         # n: entries of s_i, so of every ADMM packet
@@ -267,7 +269,11 @@ class AgentNode(Node):
 
     def _apply_missions(self, last: int) -> None:
         """Install the changes heard since the last boundary; `last`: the last step done."""
-        self.missions.apply(partial(self.core.with_mission, now=last), f"agent {self.agent}", log)
+        self._last_done = last
+        self.missions.apply(self._install, self._name, log)
+
+    def _install(self, m: MissionMsg) -> None:
+        self.core.with_mission(m, now=self._last_done)
 
     def _on_cmd(self, key: str, payload: bytes) -> None:
         # Any step: the plans of step k − 1 are still wanted at step k (agents.published).
