@@ -9,7 +9,9 @@ Faults (docs/design.md): an agent that is gone (its token went, or it was silent
 `network.silent_rounds` steps) is no longer waited for; its vehicle flies the last plan
 to its end and then holds (sim.plant.hold), and the plant says so on `status/<i>` every step
 until the agent is back. In real time with `out`, every step goes to a journal
-(sim.plant.journal) from which a restarted plant resumes.
+(sim.plant.journal) from which a restarted plant resumes; without one, to a temporary
+file. Either is the plant's record: it keeps no step in memory, and writes its outputs
+and its report from the record once the run is over (sim.watch.stream).
 """
 
 from __future__ import annotations
@@ -41,12 +43,13 @@ from net.messages import CmdMsg, MetricsMsg, StateMsg, StatusMsg
 from net.mission import MissionMsg, MissionQueue
 from net.node import Node
 from sim.fleet.roles import commanders
-from sim.fleet.runner import RunLog, StepRecord
+from sim.fleet.runner import StepRecord
 from sim.plant import journal
 from sim.plant.core import PlantCore
 from sim.plant.hold import exhausted, safe_plan
 from sim.scenario import Scenario
-from sim.watch.output import write_run
+from sim.watch.output import write_outputs
+from sim.watch.stream import Recorded
 
 log = logging.getLogger("flotilla.plant")
 
@@ -85,7 +88,9 @@ def plant_timing(
 
 @dataclass
 class PlantReport:
-    """What the plant measured, for `bench rounds` and the real-time report."""
+    """What the plant measured, for `bench rounds` and the real-time report: filled from
+    the plant's record once the run is over (`of`), every step of the run's record (a
+    resumed plant's too)."""
 
     step_ms: list[float] = field(default_factory=list)  # wall time of every step
     cpu_ms: list[float] = field(default_factory=list)  # the plant process's CPU time in it
@@ -95,6 +100,17 @@ class PlantReport:
     metrics: dict[tuple[int, int], MetricsMsg] = field(default_factory=dict)
     dropped: dict[str, int] = field(default_factory=dict)
     summary: dict | None = None
+
+    def of(self, recorded: Recorded) -> None:
+        """The step times and the agents' metrics of a record: each step's `plant`
+        field (`PlantNode._steps`)."""
+        times = [e["plant"] for e in recorded.extra if e.get("plant")]
+        self.step_ms = [t["step_ms"] for t in times if t["step_ms"] is not None]
+        self.cpu_ms = [t["cpu_ms"] for t in times if t["cpu_ms"] is not None]
+        self.wait_ms = [t["wait_ms"] for t in times]
+        self.integrate_ms = [t["integrate_ms"] for t in times]
+        self.missed = [list(t["missed"]) for t in times]
+        self.metrics = recorded.metrics
 
 
 def hold_plan(plant: PlantCore, X: np.ndarray, i: int, t: float) -> Plan:
@@ -160,7 +176,11 @@ class PlantNode(Node):
             list(range(self.N)), timing.cmd_timeout, self.drops
         )
         self.report = PlantReport()
-        self._lock = threading.Lock()  # the report's metrics, written from the bus's thread
+        self._lock = threading.Lock()  # the metrics heard, written from the bus's thread
+        # The agents' metrics heard since the last step went into the record, and each
+        # agent's newest step of them.
+        self._heard: list[MetricsMsg] = []
+        self._newest: dict[int, int] = {}
         self.step = 0  # the step under way, against which commands are stale
         self._header = journal.header(scn, steps)
         self._journal = out / journal.NAME if out is not None and timing.realtime else None
@@ -194,7 +214,14 @@ class PlantNode(Node):
 
     def _keep(self, metrics: MetricsMsg) -> None:
         with self._lock:
-            self.report.metrics[metrics.step, metrics.sender] = metrics
+            self._heard.append(metrics)
+            newest = self._newest.get(metrics.sender, -1)
+            self._newest[metrics.sender] = max(newest, metrics.step)
+
+    def _take_heard(self) -> list[MetricsMsg]:
+        with self._lock:
+            heard, self._heard = self._heard, []
+        return heard
 
     def _on_cmd(self, key: str, payload: bytes) -> None:
         # Stale commands are still read for the metrics that ride on them.
@@ -244,56 +271,53 @@ class PlantNode(Node):
             f"real time x{timing.speed:g}" if timing.realtime else "lockstep",
         )
         plans: list[Plan] = [hold_plan(self.plant, self.X, i, 0.0) for i in range(N)]
-        runlog = RunLog()
         k0 = 0
         if resumed is not None:
-            k0, self.X, plans, runlog = resumed.step, resumed.X, resumed.plans, resumed.runlog
+            k0, self.X, plans = resumed.step, resumed.X, resumed.plans
             log.info("plant: resuming at step %d from %s", k0, self._journal)
             self._commands_of(k0, plans)
         elif timing.resume:
             log.warning("plant: nothing to resume from; starting the run afresh")
-        record = None
-        if self._journal:
-            record = journal.Journal(
-                self._journal, self._header, self._resume_at if resumed else None
-            )
-            self._stack.callback(record.close)
+        # The journal, or for a plant that keeps none a temporary file: the steps are on
+        # disk, not in memory, however long the run (sim.watch.stream).
+        recorder = journal.Journal(
+            self._journal, self._header, self._resume_at if resumed else None
+        )
+        self._stack.callback(recorder.close)
         roster = Roster(self.members, "agent", list(range(N)), timing.silent_rounds, self.sources)
         try:
-            self._steps(k0, plans, runlog, record, roster)
+            self._steps(k0, plans, recorder, roster)
         except StoppedError as e:
             # The steps done are the run: its outputs say so, as those of a whole run do.
-            reason = f"{e} after {len(runlog.steps)} of the {self.steps} planned steps"
+            recorded = recorder.read(keep=("plant",))
+            done = len(recorded.steps) if recorded else 0
+            reason = f"{e} after {done} of the {self.steps} planned steps"
             log.warning("plant: %s; writing the outputs of the steps done", reason)
-            if runlog.steps:
-                self.report.summary = write_run(self.scn, runlog, self.out, incomplete=reason)
+            if recorded:
+                self.report.of(recorded)
+                self.report.summary = write_outputs(
+                    self.scn, recorded.arrays, self.out, incomplete=reason
+                )
             return STOPPED, self.report
         dt, steps = self.scn.horizon.dt, self.steps
         for i in range(N):  # the final state tells the agents the run is over
             self.bus.publish(self.ports.state[i], encode(StateMsg(steps, steps * dt, i, self.X[i])))
-        self._collect_metrics(range(k0, steps), roster.active, timeout=5.0)
-        for k, recs in enumerate(runlog.steps):
-            for i, rec in enumerate(recs):
-                m = self.report.metrics.get((k, i))
-                rec.solve_ms = m.solve_ms if m else float("nan")
-                rec.truncated = m.truncated if m else 0
+        self._collect_metrics(steps - 1, roster.active, timeout=5.0)
+        recorder.metrics(self._take_heard())
+        recorded = recorder.read(keep=("plant",))
         self.report.dropped = self.drops.snapshot()
-        self.report.summary = write_run(self.scn, runlog, self.out)
+        if recorded is not None:  # none only for a resumed run that was over already
+            self.report.of(recorded)
+            self.report.summary = write_outputs(self.scn, recorded.arrays, self.out)
         missed = sum(len(m) for m in self.report.missed)
         if missed:
             log.warning("plant: %d missed command deadlines", missed)
         return 0, self.report
 
-    def _steps(
-        self,
-        k0: int,
-        plans: list[Plan],
-        runlog: RunLog,
-        record: journal.Journal | None,
-        roster: Roster,
-    ) -> None:
-        """Steps k0 to the last: publish the states, wait for the commands, integrate."""
-        bus, p, timing, report, N = self.bus, self.ports, self.timing, self.report, self.N
+    def _steps(self, k0: int, plans: list[Plan], recorder: journal.Journal, roster: Roster) -> None:
+        """Steps k0 to the last: publish the states, wait for the commands, integrate,
+        and record each step (with its times and the metrics heard meanwhile)."""
+        bus, p, timing, N = self.bus, self.ports, self.timing, self.N
         dt, horizon = self.scn.horizon.dt, self.scn.horizon.T
         period = dt / timing.speed
         t_start = last_start = time.perf_counter()
@@ -338,18 +362,18 @@ class PlantNode(Node):
                 StepRecord(0.0, i in late or plans[i].fallback, 0, i in roster.inactive, i in late)
                 for i in range(N)
             ]
-            runlog.add(samples, records, list(plans))
-            if record is not None:
-                record.step(k, self.X, plans, samples, records)
-            report.wait_ms.append((t_got - t_step) * 1e3)
-            report.integrate_ms.append((t_done - t_got) * 1e3)
-            report.missed.append(late)
+            times = {
+                "wait_ms": (t_got - t_step) * 1e3,
+                "integrate_ms": (t_done - t_got) * 1e3,
+                "missed": late,
+                # Of the step before this one, whose time closes here.
+                "step_ms": (t_step - last_start) * 1e3 if k else None,
+                "cpu_ms": (cpu - last_cpu) * 1e3 if k else None,
+            }
+            recorder.step(k, self.X, plans, samples, records, self._take_heard(), plant=times)
             self.health.missed += len(late)
             if k:
-                report.step_ms.append((t_step - last_start) * 1e3)
-                report.cpu_ms.append((cpu - last_cpu) * 1e3)
-                # The step before this one: its CPU time closes here.
-                self.health.step(k - 1, cpu_ms=report.cpu_ms[-1])
+                self.health.step(k - 1, cpu_ms=times["cpu_ms"])
             last_start, last_cpu = t_step, cpu
 
     def _announce(self, k: int, change: Change | None, roster: Roster) -> None:
@@ -376,13 +400,13 @@ class PlantNode(Node):
                 if isinstance(msg, CmdMsg) and msg.step == k:
                     plans[i] = msg_to_plan(msg)
 
-    def _collect_metrics(self, steps: range, agents: set[int], timeout: float) -> None:
-        """Metrics of the last steps may still be on their way: wait a little for them (of
+    def _collect_metrics(self, last: int, agents: set[int], timeout: float) -> None:
+        """Metrics of the last step may still be on their way: wait a little for them (of
         the agents still there: one that was gone for a while has gaps)."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             with self._lock:
-                if all((k, i) in self.report.metrics for k in steps[-1:] for i in agents):
+                if all(self._newest.get(i, -1) >= last for i in agents):
                     return
             time.sleep(0.02)
 

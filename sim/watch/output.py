@@ -20,8 +20,15 @@ if TYPE_CHECKING:  # the plant process writes its run through this module
 def write_run(scn: Scenario, log: RunLog, out: Path | None, incomplete: str | None = None) -> dict:
     """Summarise a run and, with `out`, write its files there; returns the summary.
     `incomplete` says why the run ended before its planned duration."""
+    return write_outputs(scn, log.arrays(), out, incomplete)
+
+
+def write_outputs(
+    scn: Scenario, arrays: dict[str, np.ndarray], out: Path | None, incomplete: str | None = None
+) -> dict:
+    """`write_run` from the arrays of `RunLog.arrays` (or of a run's record,
+    sim.watch.stream)."""
     fleet = Fleet(scn)
-    arrays = log.arrays()
     ts = timeseries(fleet, arrays)
     summary = summarize(scn, ts, arrays, incomplete)
     if out is None:
