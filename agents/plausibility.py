@@ -13,7 +13,12 @@ path length, speed and time step:
 - *jump*: ‖e − e_last‖∞ ≤ (JUMP + DRIFT · (r − 1)) · s_T for e = w/ρ − s_i and e_last
   that of the last accepted packet, r rounds ago: honest packets move by at most
   0.043 s_T a round. The allowance grows with r so that an honest neighbour's packets
-  are accepted again after a rejection, however the fleet moved meanwhile.
+  are accepted again after a rejection, however the fleet moved meanwhile. The same
+  bound holds from the last packet received, when that one was rejected: an honest
+  neighbour's packets move as little from one round to the next whether or not the
+  last was believed, where a noisy one's differ by √2 σ in every coefficient, and so
+  are rejected round after round (the allowance from the last accepted one alone grows
+  until it lets such noise in every few rounds, and that kept it from isolation).
 - *frozen*: the same packet twice in a row. s grows every step, so an honest w never
   repeats.
 
@@ -50,6 +55,8 @@ class Trust:
     ref_e: np.ndarray | None = None  # w/ρ − s_i of the last accepted packet
     at: int = 0  # the round of the last accepted packet
     rejected: int = 0  # rejections in a row
+    last_e: np.ndarray | None = None  # w/ρ − s_i of the last packet received
+    last_at: int = 0  # and its round
 
 
 def judge(
@@ -59,19 +66,23 @@ def judge(
     (None if it is not), and what to remember of it. `S` is the receiver's own s spline
     on the same horizon."""
     e = w / rho - S
-    rounds = r - trust.at
+
+    def jumped(before: np.ndarray | None, at: int) -> bool:
+        return (
+            before is not None and np.max(np.abs(e - before)) > (JUMP + DRIFT * (r - at - 1)) * s_T
+        )
+
     if trust.last_w is not None and np.array_equal(w, trust.last_w):
         reason = "frozen"
     elif np.max(np.abs(e)) > WINDOW * s_T:
         reason = "window"
-    elif (
-        trust.ref_e is not None
-        and np.max(np.abs(e - trust.ref_e)) > (JUMP + DRIFT * (rounds - 1)) * s_T
+    elif trust.ref_e is not None and (
+        jumped(trust.ref_e, trust.at) or (trust.rejected and jumped(trust.last_e, trust.last_at))
     ):
         reason = "jump"
     else:
-        return None, Trust(w, e, r, 0)
-    return reason, replace(trust, last_w=w, rejected=trust.rejected + 1)
+        return None, Trust(w, e, r, 0, e, r)
+    return reason, replace(trust, last_w=w, rejected=trust.rejected + 1, last_e=e, last_at=r)
 
 
 def isolation(j: int, mem, k: int) -> str:

@@ -46,6 +46,31 @@ def test_the_jump_allowance_grows_with_the_rounds_since_the_last_accepted_packet
     assert reason is None and again.rejected == 0
 
 
+def test_noise_is_rejected_from_the_last_packet_received_too() -> None:
+    # Noise of 5 m (σ) on every coefficient: measured from the last accepted packet alone,
+    # the allowance grows with every rejection until it lets a noisy packet in, and the
+    # count starts again; consecutive noisy packets differ by √2 σ, an honest one's do not.
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        _, trust = judge(honest(0), S, Trust(), 0, RHO, S_T)
+        rejected = []
+        for k in range(1, 9):
+            noisy = honest(k) + RHO * rng.normal(0.0, 5.0, S.shape)
+            reason, trust = judge(noisy, S + k, trust, k, RHO, S_T)
+            rejected.append(reason is not None)
+        # Three in a row (network.suspect_rounds) within the first eight rounds.
+        assert any(all(rejected[k : k + 3]) for k in range(6)), (seed, rejected)
+    # A neighbour that sent one packet beyond a round's jump is believed again two rounds
+    # on: the round after, its packet is as far from the one before; not isolated.
+    _, trust = judge(honest(0), S, Trust(), 0, RHO, S_T)
+    reasons = []
+    for k in range(1, 5):
+        glitch = RHO * 1.5 * JUMP * S_T if k == 1 else 0.0
+        reason, trust = judge(honest(k) + glitch, S + k, trust, k, RHO, S_T)
+        reasons.append(reason)
+    assert reasons == ["jump", "jump", None, None]
+
+
 @pytest.mark.parametrize("kind, value", [("offset", 50.0), ("scaled", 1.5), ("noise", 5.0)])
 def test_a_liar_changes_only_what_it_sends_and_only_after_its_time(kind: str, value: float) -> None:
     liar = Liar(ValueFault(agent=3, kind=kind, after=60.0, value=value, seed=1), RHO)
