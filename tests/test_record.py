@@ -156,13 +156,22 @@ def test_traces_outside_the_run_or_twice_or_off_the_clock_are_refused(reference,
 
 
 def _publish(
-    bus: Bus, fleet: str, log: RunLog, n: int, upto: int | None = None, n_x: int = 3
+    bus: Bus,
+    fleet: str,
+    log: RunLog,
+    n: int,
+    upto: int | None = None,
+    n_x: int = 3,
+    dead: tuple[int, int] | None = None,
 ) -> None:
     """The fleet's side: every vehicle's traces of each step (vehicle 0's in reverse, as a
     vehicle that came back sends the steps it missed), the agents' metrics riding on
-    their commands (of n coefficients), the last step's on their own, and some garbage."""
+    their commands (of n coefficients), the last step's on their own, and some garbage.
+    `dead` = (vehicle, step): that vehicle's process dies before that step."""
     steps = len(log.steps) if upto is None else upto
     traces = [m for m in traces_of(log, n_x) if m.step < steps]
+    if dead is not None:
+        traces = [m for m in traces if (m.vehicle, m.step >= dead[1]) != (dead[0], True)]
     late = [m for m in traces if m.vehicle == 0][::-1]
     for m in [m for m in traces if m.vehicle != 0] + late:
         bus.publish(keys.trace(fleet, m.vehicle), encode(m))
@@ -222,6 +231,33 @@ def test_the_observer_over_zenoh_writes_what_the_plant_writes(reference, tmp_pat
     assert plant["missed"] == [[] for _ in range(steps)]
     assert plant["solve_ms"] == [[r.solve_ms for r in rs] for rs in log.steps]
     assert plant["dropped"] == {"malformed": 1}
+
+
+def test_a_vehicle_that_dies_is_held_and_the_others_are_recorded(reference, tmp_path) -> None:
+    scn, log = reference
+    fleet, steps, n = scn.run.fleet, len(log.steps), command_basis(scn.horizon, scn.run.vehicle).n
+    with zenoh_buses(2) as (observer_bus, fleet_bus):
+        thread, result = _observer(scn, observer_bus, steps, tmp_path / "record", None)
+        _wait_for_token(fleet_bus, fleet)
+        gate(observer_bus, fleet_bus)
+        _publish(fleet_bus, fleet, log, n, dead=(4, 6))
+        thread.join(60)
+        assert not thread.is_alive()
+    assert result["status"] == 0
+    summary = result["summary"]
+    # The run went to its end; vehicle 4 flew without being heard, as a holding vehicle.
+    assert summary["complete"] and summary["fleet"]["steps"] == steps
+    assert summary["status"] == "degraded", summary["verdict"]
+    with np.load(tmp_path / "record" / "timeseries.npz") as ts:
+        q = ts["q"]
+    ref = log.arrays()["q"]
+    sub = scn.substeps
+    others = [i for i in range(scn.vehicles) if i != 4]
+    np.testing.assert_array_equal(q[:, others], ref[:, others])
+    np.testing.assert_array_equal(q[: 6 * sub, 4], ref[: 6 * sub, 4])
+    np.testing.assert_array_equal(
+        q[6 * sub :, 4], np.tile(ref[6 * sub - 1, 4], (len(q) - 6 * sub, 1))
+    )
 
 
 def test_a_stopped_observer_writes_the_steps_traced_marked_incomplete(reference, tmp_path) -> None:

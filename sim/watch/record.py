@@ -3,10 +3,12 @@ trace (`trace/*`) and the agents' metrics (on their commands and `metrics/*`, as
 plant does) into the plant's RunLog (sim.watch.traces), and at the end writes what the
 plant writes: summary.json, timeseries.npz, the figures and, asked, report.json.
 
-It is the one process that hears every vehicle. The run ends when every vehicle traced
-the last step; when told to stop (`stop`), or when no trace came for
-`network.startup_timeout` s, it writes the steps traced so far, the summary marked
-incomplete with the reason, as a stopped plant does.
+It is the one process that hears every vehicle. The run ends when a vehicle traced the
+last step, and every vehicle's traces and the agents' metrics are in, or _GRACE_S after
+(a vehicle still missing then is gone: its missing steps are held, sim.watch.traces).
+When told to stop (`stop`), or when no trace came for `network.startup_timeout` s, it
+writes the steps traced so far, the summary marked incomplete with the reason, as a
+stopped plant does.
 """
 
 from __future__ import annotations
@@ -128,8 +130,8 @@ class RecordNode(Node):
     # -- the run -------------------------------------------------------------------------
 
     def run(self, stop: threading.Event, quiet_s: float) -> str | None:
-        """Wait for the run's end; returns why it ended early, or None when every vehicle
-        traced the last step."""
+        """Wait for the run's end; returns why it ended early, or None when it ran to its
+        last step."""
         with self._changed:
             while not self.traces.done:
                 if stop.is_set():
@@ -137,8 +139,9 @@ class RecordNode(Node):
                 if time.monotonic() - self._heard > quiet_s:
                     return f"no trace for {quiet_s:g} s"
                 self._changed.wait(0.1)
-            # The last step's metrics go out after its traces, on `metrics/<i>`; packets
-            # on different keys need not arrive in the order they were sent; a vehicle
+            # The other vehicles' last traces may be a clock offset behind; the last
+            # step's metrics go out after its traces, on `metrics/<i>`; packets on
+            # different keys need not arrive in the order they were sent; a vehicle
             # that came back may still be sending the steps it missed.
             deadline = time.monotonic() + _GRACE_S
             while not (stop.is_set() or self.traces.settled) and time.monotonic() < deadline:

@@ -104,8 +104,9 @@ class Traces:
 
     @property
     def done(self) -> bool:
-        """Every vehicle traced the last step: the run is over, whatever gaps it left."""
-        return all((self.steps - 1, i) in self._traces for i in range(self.N))
+        """A vehicle traced the last step: on synchronised clocks the others are there
+        too, or about to be, or gone."""
+        return self.last == self.steps
 
     def gaps(self) -> list[tuple[int, int]]:
         """(step, vehicle) of the run so far that no trace came for."""
