@@ -102,22 +102,23 @@ def test_the_traces_of_a_run_in_any_order_are_its_runlog(reference, start, tmp_p
     for k in range(steps):
         for i in range(scn.vehicles):
             traces.keep(metrics_of(log, k, i))
-    assert traces.done and traces.complete == steps and not traces.gaps()
-    write_run(scn, traces.runlog(), tmp_path / "got")
+    assert traces.done and traces.complete == steps and not traces.gaps(steps)
+    write_run(scn, traces.runlog(steps), tmp_path / "got")
     write_run(scn, log, tmp_path / "expected")
     assert_same_outputs(tmp_path / "got", tmp_path / "expected")
 
 
 def test_a_step_never_traced_is_held_where_last_seen_and_marked(reference, start) -> None:
     scn, log = reference
-    traces = Traces(scn, len(log.steps), start)
+    steps = len(log.steps)
+    traces = Traces(scn, steps, start)
     missing = {(3, 1), (4, 1), (0, 2)}
     for m in traces_of(log):
         if (m.step, m.vehicle) not in missing:
             assert traces.add(m) is None
     assert traces.complete == 0 and traces.done  # the last step is in: the run is over
-    assert traces.gaps() == sorted(missing)
-    got = traces.runlog()
+    assert traces.gaps(steps) == sorted(missing)
+    got = traces.runlog(steps)
     a, ref = got.arrays(), log.arrays()
     n = scn.substeps
     for k in (3, 4):  # vehicle 1 stays where its step 2 ended
@@ -131,10 +132,22 @@ def test_a_step_never_traced_is_held_where_last_seen_and_marked(reference, start
     assert not a["holding"][:, others].any()
     # A trace that comes late (the vehicle came back with the steps it missed) fills it.
     assert traces.add(traces_of(log)[3 * scn.vehicles + 1]) is None
-    assert (3, 1) not in traces.gaps()
+    assert (3, 1) not in traces.gaps(steps)
     np.testing.assert_array_equal(
-        traces.runlog().arrays()["q"][3 * n : 4 * n, 1], ref["q"][3 * n : 4 * n, 1]
+        traces.runlog(steps).arrays()["q"][3 * n : 4 * n, 1], ref["q"][3 * n : 4 * n, 1]
     )
+
+
+def test_a_run_cut_short_leaves_out_the_step_in_flight(reference, start) -> None:
+    scn, log = reference
+    traces = Traces(scn, len(log.steps), start)
+    for m in traces_of(log):
+        if m.step < 4 or (m.step == 4 and m.vehicle != 5):
+            assert traces.add(m) is None
+    # Vehicle 5 is a clock offset behind: step 4 is in flight, not a gap.
+    assert (traces.complete, traces.last) == (4, 5)
+    assert (traces.cut(in_flight=True), traces.cut(in_flight=False)) == (4, 5)
+    assert traces.gaps(traces.cut(in_flight=True)) == []
 
 
 def test_traces_outside_the_run_or_twice_or_off_the_clock_are_refused(reference, start) -> None:

@@ -100,12 +100,12 @@ class RecordNode(Node):
         with self._changed:
             refused = self.traces.add(msg)
             self._heard = time.monotonic()
-            complete = self.traces.complete
+            newest = self.traces.last - 1
             self._changed.notify_all()
         if refused is not None:
             self._refused(key, refused)
-        elif complete > self.health.last_step + 1:
-            self.health.step(complete - 1)
+        elif newest > self.health.last_step:
+            self.health.step(newest)
 
     def _keep(self, key: str, metrics: MetricsMsg) -> None:
         with self._changed:
@@ -148,10 +148,12 @@ class RecordNode(Node):
                 self._changed.wait(0.1)
         return None
 
-    def result(self) -> tuple[RunLog, int, list[tuple[int, int]]]:
-        """The run so far, the steps every vehicle traced, and the (step, vehicle) gaps."""
+    def result(self, cut_short: bool) -> tuple[RunLog, int, list[tuple[int, int]]]:
+        """The run so far (`Traces.cut`), the steps every vehicle traced, and the
+        (step, vehicle) gaps."""
         with self._changed:
-            return self.traces.runlog(), self.traces.complete, self.traces.gaps()
+            steps = self.traces.cut(cut_short)
+            return self.traces.runlog(steps), self.traces.complete, self.traces.gaps(steps)
 
     def report(self, runlog: RunLog) -> PlantReport:
         """The plant's report as far as an observer knows it: the late commands per step
@@ -177,7 +179,7 @@ def observe(
     with RecordNode(scn, bus, steps) as node:
         log.info("record: listening for %d vehicles, %d steps", scn.vehicles, steps)
         early = node.run(stop, scn.network.startup_timeout)
-        runlog, done, gaps = node.result()
+        runlog, done, gaps = node.result(cut_short=early is not None)
         status = STOPPED if early == "stopped" else 0
         if not runlog.steps:
             log.error("record: %s, and no vehicle traced a step: nothing to write", early)

@@ -108,17 +108,21 @@ class Traces:
         too, or about to be, or gone."""
         return self.last == self.steps
 
-    def gaps(self) -> list[tuple[int, int]]:
-        """(step, vehicle) of the run so far that no trace came for."""
-        return [
-            (k, i) for k in range(self.last) for i in range(self.N) if (k, i) not in self._traces
-        ]
+    def cut(self, in_flight: bool) -> int:
+        """The steps a run written now covers: up to the last any vehicle traced; with
+        `in_flight`, for a run cut short, less that step if not every vehicle traced it
+        yet: the others are a clock offset (under a step) behind, not gone."""
+        return self.last - 1 if in_flight and self.complete < self.last else self.last
 
-    def runlog(self) -> RunLog:
-        """The run so far as the plant logs it, gaps filled (module docstring)."""
+    def gaps(self, steps: int) -> list[tuple[int, int]]:
+        """(step, vehicle) of the first `steps` steps that no trace came for."""
+        return [(k, i) for k in range(steps) for i in range(self.N) if (k, i) not in self._traces]
+
+    def runlog(self, steps: int) -> RunLog:
+        """The first `steps` steps as the plant logs them, gaps filled (module docstring)."""
         log = RunLog()
         seen = list(self._start)
-        for k in range(self.last):
+        for k in range(steps):
             flown, records = [], []
             for i in range(self.N):
                 m = self._traces.get((k, i))
