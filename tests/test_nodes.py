@@ -16,6 +16,7 @@ from net.codec import encode
 from net.messages import StateMsg
 from sim.plant.process import PlantNode, PlantTiming
 from sim.scenario import load
+from sim.watch.record import RecordNode
 
 
 class Counting:
@@ -116,5 +117,14 @@ def test_a_plant_whose_agents_never_come_leaves_nothing_behind() -> None:
         assert bus.open > 0 and _reporters() == ["health-plant-0"]
         code, _ = node.run()
         assert code == 3
+    assert bus.open == 0 and _reporters() == []
+    bus.close()
+
+
+def test_an_observer_that_hears_no_vehicle_leaves_nothing_behind() -> None:
+    bus = Counting(MemoryBus(MemoryHub()))
+    with RecordNode(load("marine"), bus, 10) as node:  # type: ignore[arg-type]
+        assert bus.open == 4 and _reporters() == ["health-observer-0"]
+        assert node.run(threading.Event(), quiet_s=0.2) == "no trace for 0.2 s"
     assert bus.open == 0 and _reporters() == []
     bus.close()
