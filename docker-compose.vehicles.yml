@@ -13,7 +13,7 @@ services:
   vehicle-0:
     image: "flotilla:latest"
     build: "."
-    command: ["vehicle", "marine", "--set", "network.timing=clock", "--id", "0", "--speed", "10", "--mode", "client", "--connect", "tcp/router:7447", "--out", "/runs/marine/vehicle-0"]
+    command: ["vehicle", "marine", "--set", "network.timing=clock", "--id", "0", "--speed", "10", "--mode", "client", "--connect", "tcp/router:7447", "--out", "/runs/marine"]
     depends_on:
       router:
         condition: "service_healthy"
@@ -23,7 +23,7 @@ services:
   vehicle-1:
     image: "flotilla:latest"
     build: "."
-    command: ["vehicle", "marine", "--set", "network.timing=clock", "--id", "1", "--speed", "10", "--mode", "client", "--connect", "tcp/router:7447", "--out", "/runs/marine/vehicle-1"]
+    command: ["vehicle", "marine", "--set", "network.timing=clock", "--id", "1", "--speed", "10", "--mode", "client", "--connect", "tcp/router:7447", "--out", "/runs/marine"]
     depends_on:
       router:
         condition: "service_healthy"
@@ -33,7 +33,7 @@ services:
   vehicle-2:
     image: "flotilla:latest"
     build: "."
-    command: ["vehicle", "marine", "--set", "network.timing=clock", "--id", "2", "--speed", "10", "--mode", "client", "--connect", "tcp/router:7447", "--out", "/runs/marine/vehicle-2"]
+    command: ["vehicle", "marine", "--set", "network.timing=clock", "--id", "2", "--speed", "10", "--mode", "client", "--connect", "tcp/router:7447", "--out", "/runs/marine"]
     depends_on:
       router:
         condition: "service_healthy"
@@ -43,7 +43,7 @@ services:
   vehicle-3:
     image: "flotilla:latest"
     build: "."
-    command: ["vehicle", "marine", "--set", "network.timing=clock", "--id", "3", "--speed", "10", "--mode", "client", "--connect", "tcp/router:7447", "--out", "/runs/marine/vehicle-3"]
+    command: ["vehicle", "marine", "--set", "network.timing=clock", "--id", "3", "--speed", "10", "--mode", "client", "--connect", "tcp/router:7447", "--out", "/runs/marine"]
     depends_on:
       router:
         condition: "service_healthy"
@@ -53,7 +53,7 @@ services:
   vehicle-4:
     image: "flotilla:latest"
     build: "."
-    command: ["vehicle", "marine", "--set", "network.timing=clock", "--id", "4", "--speed", "10", "--mode", "client", "--connect", "tcp/router:7447", "--out", "/runs/marine/vehicle-4"]
+    command: ["vehicle", "marine", "--set", "network.timing=clock", "--id", "4", "--speed", "10", "--mode", "client", "--connect", "tcp/router:7447", "--out", "/runs/marine"]
     depends_on:
       router:
         condition: "service_healthy"
@@ -63,7 +63,7 @@ services:
   vehicle-5:
     image: "flotilla:latest"
     build: "."
-    command: ["vehicle", "marine", "--set", "network.timing=clock", "--id", "5", "--speed", "10", "--mode", "client", "--connect", "tcp/router:7447", "--out", "/runs/marine/vehicle-5"]
+    command: ["vehicle", "marine", "--set", "network.timing=clock", "--id", "5", "--speed", "10", "--mode", "client", "--connect", "tcp/router:7447", "--out", "/runs/marine"]
     depends_on:
       router:
         condition: "service_healthy"

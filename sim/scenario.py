@@ -780,7 +780,8 @@ def check(s: Scenario) -> None:
             creds = read_credentials(s.security.credentials)
         except (OSError, ValueError) as e:
             raise ScenarioError(f"security.credentials: {e}") from None
-        missing = [u for u in users(s.vehicles) if u not in creds]
+        clocked = net.timing == "clock"  # vehicle processes of their own, with users
+        missing = [u for u in users(s.vehicles, vehicles=clocked) if u not in creds]
         need(not missing, "security.credentials", f"no password for {', '.join(missing)}")
     if s.security.tls:
         need(net.mode == "client", "security.tls_ca", "TLS needs network.mode = client")

@@ -69,12 +69,14 @@ def test_the_variant_without_a_plant_has_a_vehicle_service_per_vehicle() -> None
     # No plant, and no logger: the observer alone hears every vehicle.
     assert sorted(cmds) == sorted(["router", *vehicles, *agents, "record"])
     connect = ["--mode", "client", "--connect", "tcp/router:7447"]
+    parser = build_parser()
     for i, name in enumerate(vehicles):
         assert cmds[name] == [
             "vehicle", "marine", "--set", CLOCK, "--id", str(i), "--speed", "10", *connect,
-            "--out", f"/runs/marine/vehicle-{i}",
+            "--out", "/runs/marine",
         ]  # fmt: skip
-    parser = build_parser()
+        args = parser.parse_args(cmds[name])
+        assert (args.command, args.id, args.speed) == ("vehicle", i, 10.0)
     for name in [*agents, "record"]:
         args = parser.parse_args(cmds[name])
         assert args.command == name.split("-")[0] and CLOCK in args.overrides, name

@@ -103,9 +103,9 @@ def compose_services(
             **with_runs,
         }
     for i in range(agents if vehicles else 0):
-        # Each keeps its journal in a folder of its own, from which a restart resumes. It
-        # starts after the observer, which must hear its first trace (the observer's
-        # token, `alive/observer/0`, says when it does).
+        # Each keeps its journal in a folder of its own (vehicle-<i>/ in the run's), from
+        # which a restart resumes. It starts after the observer, which must hear its first
+        # trace (the observer's token, `alive/observer/0`, says when it does).
         services[f"vehicle-{i}"] = {
             **image,
             "command": [
@@ -117,7 +117,7 @@ def compose_services(
                 f"{speed:g}",
                 *connect,
                 "--out",
-                f"{runs}/vehicle-{i}",
+                runs,
             ],
             **with_runs,
             "depends_on": {**after_router, "record": {"condition": "service_started"}},
