@@ -194,6 +194,7 @@ class GaussNewtonSQP:
         o, q = self._oracle, self._qp
         o.arg["p"][:] = p
         converged = exhausted = False
+        last = None  # the size of the last step, where it was taken whole
         for it in range(1, self.max_iter + 1):
             o.arg["x"][:] = x
             o()
@@ -223,8 +224,14 @@ class GaussNewtonSQP:
                 d, lam_g = q.out["x"].copy(), q.out["lam_a"].copy()
             if not np.all(np.isfinite(d)):
                 return Result(x, lam_g, False, it, "non-finite step")
-            if np.max(np.abs(d)) <= self.tol * (1.0 + np.max(np.abs(x))):
-                # Converged: a step this small is below the merit function's round-off.
+            size, bound = float(np.max(np.abs(d))), self.tol * (1.0 + np.max(np.abs(x)))
+            if size <= bound or (last is not None and size * size <= bound * last):
+                # Converged: a step this small is below the merit function's round-off,
+                # or the next one would be: Gauss–Newton contracts the steps at a rate,
+                # size / last, that after two whole steps predicts the next one, size²
+                # / last. That saves the iteration that only confirms it (the third of
+                # a separated marine fleet's solves, whose second step is 1e-5 of its
+                # first and the third 1e-9 of the second).
                 x = np.clip(x + d, lbx, ubx)
                 converged = True
                 break
@@ -246,6 +253,7 @@ class GaussNewtonSQP:
             else:
                 exhausted = True
             x = np.clip(x + t * d, lbx, ubx)
+            last = size if t == 1.0 else None
         status = "converged" if converged else "max_iter"
         if exhausted:
             status += ", line search exhausted"
