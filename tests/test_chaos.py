@@ -55,6 +55,34 @@ def test_recovery_is_the_first_time_from_which_the_formation_holds() -> None:
     assert chaos.recovery(t, ok, 0.0, 2.0) == 0.0
 
 
+def test_a_fault_ends_when_the_vehicles_commands_come_again() -> None:
+    t = np.arange(6.0)
+    came = np.ones((6, 2), bool)
+    came[1:4, 1] = False  # vehicle 1's agent killed at 1, restarted at 2, back at 4
+    assert chaos.back_at(t, came, 1, 2.0) == 4.0
+    assert chaos.back_at(t, came, 0, 2.0) == 2.0
+    came[4:, 1] = False
+    assert chaos.back_at(t, came, 1, 2.0) is None  # never back
+    assert chaos.back_at(t, came, 1, None) is None  # never restarted
+
+
+def test_memory_is_measured_from_a_settled_baseline_to_the_last_step() -> None:
+    settle, warm = chaos.MEMORY_SETTLE_WALL_S, 60
+    life = int(settle) + 40
+    # (wall s, step, bytes): a step of 10 % half a minute in, flat after, then the outputs.
+    rows = [(w, -1 if w < 2 else 20 * (w - 2), 100 if w < 30 else 110) for w in range(life)]
+    rows += [(life + w, rows[-1][1], 300) for w in range(3)]  # its steps done
+    g = chaos.growth(rows, 0.0, warm)
+    assert g["rss_start_bytes"] == g["rss_end_bytes"] == 110 and g["growth_pct"] == 0
+    assert g["baseline_wall_s"] >= settle
+    # A leak shows: what grows after the baseline counts.
+    leak = [(w, k, b + max(0, w - settle)) for w, k, b in rows[:life]] + rows[life:]
+    assert chaos.growth(leak, 0.0, warm)["growth_pct"] > 30
+    # A process killed before it settled has no figure, nor one that never stepped.
+    assert chaos.growth(rows[: int(settle) - 1], 0.0, warm)["growth_pct"] is None
+    assert chaos.growth([(w, -1, 100) for w in range(life)], 0.0, warm)["growth_pct"] is None
+
+
 def test_a_short_chaos_run_recovers_from_every_fault(tmp_path: Path) -> None:
     # 380 simulated seconds at speed 10 (about 40 s of wall clock): seed 23 kills agent 3
     # and restarts it, kills and resumes the plant, and makes agent 1 lie.
@@ -73,9 +101,15 @@ def test_a_short_chaos_run_recovers_from_every_fault(tmp_path: Path) -> None:
     ]
     for f in report["faults"]:
         assert f["sim_start"] <= f["sim_end"] <= f["recovered_at"], f
+    # The killed agent came back from its standby, its restart measured to its commands.
+    kill = report["faults"][0]
+    assert kill["sim_start"] < kill["sim_restart"] <= kill["sim_end"]
+    assert 0 <= kill["restart_wall_s"] < chaos.SLOT_WALL_S
     assert report["journal_steps"] == report["steps_run"] == 380
     memory = report["memory"]
     assert set(memory) == {"plant/0", *(f"agent/{i}" for i in range(6))}
+    # Each start is a process of its own: agent 3 and the plant ran twice.
+    assert len(memory["agent/3"]["processes"]) == len(memory["plant/0"]["processes"]) == 2
     for m in memory.values():
         assert m["rss_start_bytes"] > 0 and m["rss_end_bytes"] > 0
         assert abs(m["growth_pct"]) <= chaos.MAX_GROWTH_PCT
