@@ -148,7 +148,8 @@ class GaussNewtonSQP:
         merit = ca.Function(
             "merit", [x, p], [ca.dot(spec.r, spec.r), spec.g], ["x", "p"], ["rr", "g"]
         )
-        self._oracle, self._merit = o, _ = Buffered(native(oracle)), Buffered(native(merit))
+        o = self._oracle = Buffered(native(oracle))
+        self._merit = Buffered(native(merit))
         # The constraint Jacobian goes from the oracle's output straight into the QP.
         self._qp = q = Buffered(_qp(self.n_x, Jg.sparsity()), {"a": o.out["Jg"]})
         self._reduced = None
