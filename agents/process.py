@@ -174,6 +174,7 @@ class AgentNode(Node):
         self._name = f"agent {self.agent}"  # as the logs name it
         self._last_done = -1  # the last step done, when the missions heard are installed
         self._epoch: float | None = None  # with rounds on clocks, once agreed
+        self._had_state = 0.0  # when the step's state was taken, on this clock
         self.ports = AgentPorts.of(fleet, self.agent, self.nbrs, self.rounds is not None)
         # n: entries of s_i, so of every ADMM packet
         self.decoder = Decoder(core.cfg.n_q, core.problem.layout.n, n_x)
@@ -348,6 +349,7 @@ class AgentNode(Node):
             if msg.step >= self.steps:
                 break
             self.step = msg.step
+            self._had_state = self.clock.now()
             self._apply_missions(msg.step - 1)
             change = self._boundary(roster, first=last < 0)
             silent = roster.silent()
@@ -467,14 +469,15 @@ class AgentNode(Node):
 
     def _until(self, k: int) -> float | None:
         """How long step k's round may wait: the barrier's own timeout, or with rounds on
-        clocks what is left of the step's deadline. Step 0's K_init rounds (Algorithm 1's
-        initialisation) come before the clock: the fleet agrees on its epoch after them,
-        so they wait as the processes wait for each other at the start."""
+        clocks what is left of the step's deadline, or of a fraction of a step after its
+        state came if that came late (net.clock.ClockRounds.wait). Step 0's K_init rounds
+        (Algorithm 1's initialisation) come before the clock: the fleet agrees on its
+        epoch after them, so they wait as the processes wait for each other at the start."""
         if self.rounds is None:
             return None
         if self._epoch is None:
             return self.timing.startup_timeout
-        return max(0.0, self.rounds.deadline(self.epoch.epoch(), k) - self.clock.now())
+        return self.rounds.wait(self.epoch.epoch(), k, self._had_state)
 
     def _rejected(self, mem: Memory, got: dict[int, np.ndarray], roster: Roster, k: int) -> None:
         """Count the implausible packets; stop waiting for a neighbour that lied too often."""

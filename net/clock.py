@@ -169,6 +169,14 @@ class ClockRounds:
     def deadline(self, epoch: float, k: int) -> float:
         return epoch + (k + self.fraction) * self.period
 
+    def wait(self, epoch: float, k: int, since: float) -> float:
+        """How long, from now, to wait for step k's packets or command: until the step's
+        deadline, or a fraction f of a step after `since` (when this process had the
+        step's state) if that came late; never past the next step's start."""
+        now = self.clock.now()
+        until = max(self.deadline(epoch, k), since + self.fraction * self.period)
+        return max(0.0, min(until, self.start(epoch, k + 1)) - now)
+
     def step_at(self, epoch: float, t: float) -> int:
         """The step under way at time t on this clock (0 before the epoch)."""
         return max(0, math.floor((t - epoch) / self.period))

@@ -101,6 +101,13 @@ def test_the_deadline_and_the_step_under_way() -> None:
     assert r.step_at(100.0, 99.0) == 0
     assert r.step_at(100.0, 100.449) == 4
     assert r.bound() == pytest.approx(0.05)
+    # On time, the wait ends at the deadline; a state that came late gets f·P, up to the
+    # next step's start.
+    now = time.time()
+    assert r.wait(now - 0.31, 3, since=now - 0.01) == pytest.approx(0.04, abs=5e-3)
+    assert r.wait(now - 0.31, 3, since=now) == pytest.approx(0.05, abs=5e-3)
+    assert r.wait(now - 0.37, 3, since=now) == pytest.approx(0.03, abs=5e-3)
+    assert r.wait(now - 0.45, 3, since=now) == 0.0
 
 
 # -- one vehicle, simulated or replayed --------------------------------------------------

@@ -227,8 +227,9 @@ class VehicleNode(Node):
             self.step = k
             x = self._last_x = self.vehicle.read_state(k, t)
             bus.publish(p.state, encode(StateMsg(k, t, i, x)))
+            sent = self.clock.now()
             plan = plan or self._still(x, t)
-            got = self.cmds.wait(k, 0, max(0.0, rounds.deadline(epoch, k) - self.clock.now()))
+            got = self.cmds.wait(k, 0, rounds.wait(epoch, k, sent))
             late = i not in got
             if not late:
                 plan = msg_to_plan(got[i])
