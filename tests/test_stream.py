@@ -34,15 +34,16 @@ def _metrics(k: int, i: int, r: StepRecord) -> MetricsMsg:
     return MetricsMsg(k, i, r.solve_ms, 2.0, 0.5, 100, 0, 0, 3.0, 1.5, r.truncated)
 
 
-def _record(log: RunLog, rec: Recorder) -> None:
+def _record(log: RunLog, rec: Recorder) -> list[MetricsMsg]:
     """As the plant records: step k's record carries the metrics heard during it, which
-    are those of step k - 1 (they ride on the next command); the last come after."""
+    are those of step k - 1 (they ride on the next command); the last come after, and
+    are returned."""
     late: list[MetricsMsg] = []
     for k, (samples, recs) in enumerate(zip(log.samples, log.steps, strict=True)):
         placeholders = [StepRecord(0.0, r.fallback, r.iterations, r.holding, r.late) for r in recs]
         rec.append(k, samples, placeholders, late)
         late = [_metrics(k, i, r) for i, r in enumerate(recs)]
-    rec.metrics(late)
+    return late
 
 
 def test_a_recorded_run_gives_the_outputs_of_the_run_kept_in_memory(
@@ -50,8 +51,7 @@ def test_a_recorded_run_gives_the_outputs_of_the_run_kept_in_memory(
 ) -> None:
     scn, log = short_run
     rec = Recorder(tmp_path / "run.msgpack")
-    _record(log, rec)
-    summary = rec.finish(scn, tmp_path / "streamed")
+    summary = rec.finish(scn, tmp_path / "streamed", heard=_record(log, rec))
     rec.close()
     assert summary == write_run(scn, log, tmp_path / "kept")
     for name in ("summary.json", "timeseries.npz"):
@@ -68,8 +68,7 @@ def test_a_recorded_run_gives_the_outputs_of_the_run_kept_in_memory(
     assert streamed == kept and streamed["fleet"]["truncated_solves"] == truncated > 0
     # Without a path the stream is a temporary file: the same summary, no file left.
     unnamed = Recorder()
-    _record(log, unnamed)
-    assert unnamed.finish(scn, None) == summary
+    assert unnamed.finish(scn, None, heard=_record(log, unnamed)) == summary
     unnamed.close()
 
 

@@ -303,8 +303,8 @@ class PlantNode(Node):
         for i in range(N):  # the final state tells the agents the run is over
             self.bus.publish(self.ports.state[i], encode(StateMsg(steps, steps * dt, i, self.X[i])))
         self._collect_metrics(steps - 1, roster.active, timeout=5.0)
-        recorder.metrics(self._take_heard())
-        recorded = recorder.read(keep=("plant",))
+        # The last step's metrics came after its record: one record a step, as ever.
+        recorded = recorder.read(keep=("plant",), heard=self._take_heard())
         self.report.dropped = self.drops.snapshot()
         if recorded is not None:  # none only for a resumed run that was over already
             self.report.of(recorded)

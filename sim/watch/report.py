@@ -5,7 +5,8 @@ that was stopped (Ctrl-C, a killed plant, a machine that went down) still has
 everything the outputs are made of: what the vehicles did, step by step, and the
 scenario as it was loaded. The summary is marked incomplete, with the reason, when the
 journal ends before the planned duration. The agents' solve times travel in their
-metrics, which the journal does not hold: they are null.
+metrics, which the journal holds too (sim.watch.stream) but are left out here: they are
+null.
 """
 
 from __future__ import annotations

@@ -117,9 +117,12 @@ class Recorded:
     metrics: dict[tuple[int, int], MetricsMsg] = field(default_factory=dict)
 
 
-def read(f: BinaryIO, keep: tuple[str, ...] = ()) -> Recorded | None:
+def read(
+    f: BinaryIO, keep: tuple[str, ...] = (), heard: Iterable[MetricsMsg] = ()
+) -> Recorded | None:
     """The steps of a stream, with the fields `keep` of each step record; None if it
-    holds no step."""
+    holds no step. `heard`: metrics that came after the last step record, which count
+    as if a record held them."""
     columns: dict[str, list[np.ndarray]] = {a: [] for a in SAMPLES}
     recs: list[list[StepRecord]] = []
     steps: list[int] = []
@@ -142,6 +145,8 @@ def read(f: BinaryIO, keep: tuple[str, ...] = ()) -> Recorded | None:
         extra.append({key: rec.get(key) for key in keep})
     if not steps:
         return None
+    for m in heard:
+        metrics[m.step, m.sender] = m
     arrays = {a: np.concatenate(columns[a]) for a in SAMPLES}
     N = len(recs[0])
     solve = np.full((len(steps), N), np.nan)
@@ -206,24 +211,26 @@ class Recorder:
             rec["metrics"] = rows
         self._write({**rec, **extra})
 
-    def metrics(self, metrics: Iterable[MetricsMsg]) -> None:
-        """Metrics heard after the last step."""
-        if rows := metric_rows(metrics):
-            self._write({"metrics": rows})
-
-    def read(self, keep: tuple[str, ...] = ()) -> Recorded | None:
-        """Everything recorded so far (`read`)."""
+    def read(self, keep: tuple[str, ...] = (), heard: Iterable[MetricsMsg] = ()) -> Recorded | None:
+        """Everything recorded so far (`read`), and the metrics `heard` since."""
         self._f.flush()
         self._f.seek(0)
         try:
-            return read(self._f, keep)
+            return read(self._f, keep, heard)
         finally:
             self._f.seek(0, 2)
 
-    def finish(self, scn: Scenario, out: Path | None, incomplete: str | None = None) -> dict:
-        """The run's summary from what was recorded, and with `out` its files there
-        (sim.watch.output.write_outputs). `incomplete` says why the run ended early."""
-        recorded = self.read()
+    def finish(
+        self,
+        scn: Scenario,
+        out: Path | None,
+        incomplete: str | None = None,
+        heard: Iterable[MetricsMsg] = (),
+    ) -> dict:
+        """The run's summary from what was recorded (and the metrics `heard` after the
+        last step), and with `out` its files there (sim.watch.output.write_outputs).
+        `incomplete` says why the run ended early."""
+        recorded = self.read(heard=heard)
         if recorded is None:
             raise ValueError("nothing recorded: a run's outputs need one step at least")
         return write_outputs(scn, recorded.arrays, out, incomplete)
