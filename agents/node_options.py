@@ -5,9 +5,10 @@
 from __future__ import annotations
 
 from contextlib import AbstractContextManager, nullcontext
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from net.bus import Bus
+from net.clock import Clock, ClockRounds
 from net.hello import Hello
 from net.node import Node
 
@@ -23,6 +24,11 @@ class AgentTiming:
     time_scale: float = 1.0  # wall seconds per simulated second (real time)
     plant_timeout: float = 0.0  # s to wait for a plant that went away (real time; 0: none)
     silent_rounds: int = 20  # missed rounds in a row after which a neighbour is dead
+    # Rounds on clocks (network.timing = "clock"): the state comes from vehicle i's own
+    # process, the epoch is agreed with the fleet, and every round's deadline is on the
+    # clock; None: the plant starts the steps.
+    rounds: ClockRounds | None = None
+    clock: Clock = field(default_factory=Clock)  # what stamps the packets
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,6 @@ real time a plant that goes away is waited for.
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from contextlib import ExitStack
 from dataclasses import dataclass
@@ -37,6 +36,7 @@ from agents.separation import slots
 from net import keys
 from net.barrier import NeighbourBarrier
 from net.bus import Callback
+from net.clock import FleetEpoch
 from net.codec import WIRE_DTYPES, Decoder, encode, receive
 from net.drops import DropCounter
 from net.health import Health
@@ -44,8 +44,7 @@ from net.hello import announce, check
 from net.link import LinkEmulator
 from net.membership import Membership
 from net.messages import AdmmMsg, CmdMsg, MetricsMsg, StateMsg
-from net.mission import MissionMsg
-from net.mission import decode as decode_mission
+from net.mission import MissionMsg, MissionQueue
 from net.rejected import Rejected
 
 log = logging.getLogger("flotilla.agent")
@@ -91,7 +90,9 @@ class AgentPorts:
 
     state: str  # in: x_i(t_k), from the plant
     admm_in: str  # in: w_j→i, from every neighbour j
-    plant_alive: str  # in: the plant's token; lockstep ends with it, real time waits
+    # in: the token of what sends the state, the plant or (rounds on clocks) vehicle i's
+    # process; lockstep ends with it, real time waits
+    plant_alive: str
     admm_out: dict[int, str]  # out: w_i→j, to each neighbour j
     cmd: str  # out: cmd_i(k) for the plant and the logger, step k − 1's metrics on it
     cmds: str  # in, with [safety]: every vehicle's cmd_j, for the separation
@@ -100,11 +101,13 @@ class AgentPorts:
     alive: str  # out: the token, declared once every input is in place
 
     @classmethod
-    def of(cls, fleet: str, agent: int, nbrs: list[int]) -> AgentPorts:
+    def of(cls, fleet: str, agent: int, nbrs: list[int], vehicle: bool = False) -> AgentPorts:
         return cls(
             state=keys.state(fleet, agent),
             admm_in=keys.admm_inbox(fleet, agent),
-            plant_alive=keys.alive(fleet, "plant", 0),
+            plant_alive=keys.alive(fleet, "vehicle", agent)
+            if vehicle
+            else keys.alive(fleet, "plant", 0),
             admm_out={j: keys.admm(fleet, agent, j) for j in nbrs},
             cmd=keys.cmd(fleet, agent),
             cmds=f"{keys.prefix(fleet)}/{keys.Kind.CMD}/*",
@@ -136,7 +139,12 @@ class AgentNode(ControllerNode):
         self.core, self.liar, self.emulation = core, liar, emulation
         self.wire = WIRE_DTYPES[encoding]
         self.agent, self.nbrs = core.agent, core.neighbours
-        self.ports = AgentPorts.of(self.fleet, self.agent, self.nbrs)
+        self.rounds, self.clock = self.timing.rounds, self.timing.clock
+        self._name = f"agent {self.agent}"  # as the logs name it
+        self._last_done = -1  # the last step done, when the missions heard are installed
+        self._epoch: float | None = None  # with rounds on clocks, once agreed
+        self._had_state = 0.0  # when the step's state was taken, on this clock
+        self.ports = AgentPorts.of(self.fleet, self.agent, self.nbrs, self.rounds is not None)
         # n: entries of s_i, so of every ADMM packet
         self.decoder = Decoder(core.cfg.n_q, core.problem.layout.n, options.n_x)
         self.drops = DropCounter(logging.getLogger(f"flotilla.agent.{self.agent}"))
@@ -156,8 +164,7 @@ class AgentNode(ControllerNode):
         self.published = PublishedPlans(starting or {}) if slots(core.cfg) else None
         # Live mission changes as they arrived, applied at the next step boundary only,
         # so that no step's rounds see two formations.
-        self._missions: list[MissionMsg] = []
-        self._missions_lock = threading.Lock()
+        self.missions = MissionQueue(self.drops)
         self._stack = ExitStack()
 
     # -- the ports ---------------------------------------------------------------------
@@ -169,6 +176,9 @@ class AgentNode(ControllerNode):
             check(bus, self.hello)  # a duplicate of a running fleet's agent stops here
         self.health = Health(bus, fleet, "agent", self.agent, self.nbrs, self.drops)
         stack.callback(self.health.close)
+        if self.rounds is not None:
+            self.epoch = FleetEpoch(bus, fleet, "agent", self.agent, self.clock, self.drops)
+            stack.callback(self.epoch.close)
         on_admm: Callback = self._on_admm
         if self.emulation is not None and self.timing.realtime:
             emulator = LinkEmulator(
@@ -186,7 +196,7 @@ class AgentNode(ControllerNode):
         stack.callback(bus.subscribe(p.admm_in, on_admm).undeclare)
         if self.published is not None:
             stack.callback(bus.subscribe(p.cmds, self._on_cmd).undeclare)
-        stack.callback(bus.subscribe(keys.mission(fleet), self._on_mission).undeclare)
+        stack.callback(bus.subscribe(keys.mission(fleet), self.missions.offer).undeclare)
         self.members = Membership(bus, keys.prefix(fleet), self.drops)
         stack.callback(self.members.close)
         stack.callback(release_the_dead(bus, fleet, self.barrier).undeclare)
@@ -218,35 +228,24 @@ class AgentNode(ControllerNode):
                 self.drops.count("emulated-loss", f"{key}: lost or later than the round")
                 self.barrier.offer(msg.sender, msg.step, msg.round, None)
                 return
-            self.health.heard(msg.sender)
+            lag = self.clock.lag(msg.sent)
+            self.health.heard(msg.sender, lag)
+            if self.rounds is not None and lag > self.rounds.bound():
+                self.drops.count(
+                    "clock",
+                    f"{key}: step {msg.step} came {lag * 1e3:.1f} ms after it was sent, past "
+                    f"the {self.rounds.bound() * 1e3:.1f} ms a step's exchange allows: its "
+                    "clock or the link is off",
+                )
             self.barrier.offer(msg.sender, msg.step, msg.round, msg.w)
-
-    def _on_mission(self, key: str, payload: bytes) -> None:
-        try:
-            msg = decode_mission(payload)
-        except Rejected as e:
-            self.drops.count(e.reason, f"{key}: {e.detail}")
-            return
-        with self._missions_lock:
-            self._missions.append(msg)
 
     def _apply_missions(self, last: int) -> None:
         """Install the changes heard since the last boundary; `last`: the last step done."""
-        with self._missions_lock:
-            pending, self._missions = self._missions, []
-        for m in pending:
-            try:
-                self.core.with_mission(m.step, m.formation, m.speed, last)
-            except ValueError as e:
-                log.warning("agent %d: mission for step %d refused: %s", self.agent, m.step, e)
-                continue
-            log.info(
-                "agent %d: mission applied from step %d: formation %s, speed %s",
-                self.agent,
-                m.step,
-                m.formation,
-                m.speed or "unchanged",
-            )
+        self._last_done = last
+        self.missions.apply(self._install, self._name, log)
+
+    def _install(self, m: MissionMsg) -> None:
+        self.core.with_mission(m, now=self._last_done)
 
     def _on_cmd(self, key: str, payload: bytes) -> None:
         # Any step: the plans of step k − 1 are still wanted at step k (agents.published).
@@ -280,7 +279,8 @@ class AgentNode(ControllerNode):
         # restarted plant (sim.plant.process resumes from its journal).
         self.inbox.plant_gone(self.timing.plant_timeout if self.timing.realtime else 0.0)
         if self.timing.realtime:
-            log.warning("agent %d: the plant has gone; waiting for it", self.agent)
+            source = f"vehicle {self.agent}" if self.rounds else "the plant"
+            log.warning("agent %d: %s has gone; waiting for it", self.agent, source)
 
     def _log_drops(self) -> None:
         if self.drops.total():
@@ -292,7 +292,8 @@ class AgentNode(ControllerNode):
         """The exit status: 0, 3 when the plant or a neighbour never came, 4 when the
         plant went away before its last step."""
         agent, timing = self.agent, self.timing
-        expected = {keys.member("plant", 0), *(keys.member("agent", j) for j in self.nbrs)}
+        source = keys.member("vehicle", agent) if self.rounds else keys.member("plant", 0)
+        expected = {source, *(keys.member("agent", j) for j in self.nbrs)}
         waiting = partial(log.info, "agent %d: %s", agent)
         met = partial(check, self.bus, self.hello) if self.hello is not None else None
         if not self.members.wait_for(expected, timing.startup_timeout, waiting, met=met):
@@ -319,6 +320,7 @@ class AgentNode(ControllerNode):
             if msg.step >= self.steps:
                 break
             self.step = msg.step
+            self._had_state = self.clock.now()
             self._apply_missions(msg.step - 1)
             change = self._boundary(roster, first=last < 0)
             silent = roster.silent()
@@ -331,7 +333,10 @@ class AgentNode(ControllerNode):
             # tells it nothing it could use against the fleet.
             probed |= self._isolated
             mem = self._memory(mem, msg, last, change, roster)
+            if msg.step > 0:
+                self._agree()  # one that joins a fleet under way, before its rounds
             mem, out, spent = self._rounds(mem, msg, last < 0, probed, roster)
+            self._agree()  # after step 0's rounds, which are not on the clock
             cpu, since = time.process_time(), cpu
             self._metrics = MetricsMsg(
                 msg.step,
@@ -409,7 +414,7 @@ class AgentNode(ControllerNode):
                 self._command(out.plan)
             spent.sent += self._send(k, r, out, probed)
             t0 = time.perf_counter()
-            arrived = self.barrier.wait(k, r)
+            arrived = self.barrier.wait(k, r, self._until(k))
             got = {j: w for j, w in arrived.items() if w is not None and w is not FORGED}
             forged = {j for j, w in arrived.items() if w is FORGED}
             roster.record(got)
@@ -422,6 +427,28 @@ class AgentNode(ControllerNode):
             if mem.rejected:
                 self._rejected(mem, got, roster, k)
         return mem, out, spent
+
+    def _agree(self) -> None:
+        """With rounds on clocks, the fleet's epoch, once (net.clock.FleetEpoch)."""
+        if self.rounds is not None and self._epoch is None:
+            self._epoch = self.epoch.agree(self.rounds.lead)
+            log.info(
+                "agent %d: step 1 at %.3f on this clock",
+                self.agent,
+                self._epoch + self.rounds.period,
+            )
+
+    def _until(self, k: int) -> float | None:
+        """How long step k's round may wait: the barrier's own timeout, or with rounds on
+        clocks what is left of the step's deadline, or of a fraction of a step after its
+        state came if that came late (net.clock.ClockRounds.wait). Step 0's K_init rounds
+        (Algorithm 1's initialisation) come before the clock: the fleet agrees on its
+        epoch after them, so they wait as the processes wait for each other at the start."""
+        if self.rounds is None:
+            return None
+        if self._epoch is None:
+            return self.timing.startup_timeout
+        return self.rounds.wait(self.epoch.epoch(), k, self._had_state)
 
     def _rejected(self, mem: Memory, got: dict[int, np.ndarray], roster: Roster, k: int) -> None:
         """Count the implausible packets; stop waiting for a neighbour that lied too often."""
@@ -460,13 +487,12 @@ class AgentNode(ControllerNode):
         for j, w in out.outbox.items():
             if liar is not None:
                 w = liar.packet(j, w, t)
-            packet = encode(AdmmMsg(k, r, sender, j, w), self.wire)
+            packet = encode(AdmmMsg(k, r, sender, j, w, self.clock.stamp()), self.wire)
             self.bus.publish(self.ports.admm_out[j], packet)
             sent += len(packet)
         for j in probed:
-            probe = encode(
-                AdmmMsg(k, r, self.agent, j, self.core.cfg.admm.rho * out.memory.S), self.wire
-            )
+            w = self.core.cfg.admm.rho * out.memory.S
+            probe = encode(AdmmMsg(k, r, self.agent, j, w, self.clock.stamp()), self.wire)
             self.bus.publish(self.ports.admm_out[j], probe)
             sent += len(probe)
         return sent

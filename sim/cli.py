@@ -54,6 +54,17 @@ def _mode_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
 
 
+def _clock_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--clock-offset",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="with network.timing = 'clock': run this process's clock S seconds ahead "
+        "(negative: behind), to see what offsets between clocks do (default 0)",
+    )
+
+
 def _net_args(p: argparse.ArgumentParser) -> None:
     """--mode, --connect and --listen, the same for every process."""
     p.add_argument(
@@ -145,7 +156,34 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_args(p)
     p.add_argument("--id", type=int, required=True, help="the agent's index, 0 .. N-1")
     _mode_args(p)
+    _clock_args(p)
     _net_args(p)
+
+    p = sub.add_parser(
+        "vehicle",
+        help="one vehicle as its own process, on its own clock (network.timing = 'clock')",
+        description="Run vehicle I with no plant: from the epoch agreed with the fleet, "
+        "publish its state at the start of every step, fly agent I's command (or its last "
+        "plan when the command is late), publish what it executed for `flotilla record`. "
+        "The scenario's vehicle module simulates it, or --replay plays a recorded run.",
+    )
+    _scenario_args(p)
+    p.add_argument("--id", type=int, required=True, help="the vehicle's index, 0 .. N-1")
+    _mode_args(p)
+    _clock_args(p)
+    _net_args(p)
+    p.add_argument("--out", type=Path, help="folder for its journal (vehicle-I/journal.msgpack)")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="go on from the journal this vehicle's process left in --out",
+    )
+    p.add_argument(
+        "--replay",
+        type=Path,
+        metavar="JOURNAL",
+        help="play vehicle I of a recorded run (a journal.msgpack) instead of simulating it",
+    )
 
     p = sub.add_parser(
         "nsb",
@@ -173,6 +211,23 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="real time: go on from the journal a plant that died left in --out",
     )
+
+    p = sub.add_parser(
+        "record",
+        help="the observer of a fleet without a plant: its run's files from the traces",
+        description="Gather every vehicle's trace (what it executed, step by step, from "
+        "`flotilla vehicle`) and the agents' metrics into the files the plant writes: "
+        "summary.json, timeseries.npz and figures in --out, the plant's report with "
+        "--report. It ends when every vehicle traced the last step of --duration; on "
+        "Ctrl-C, SIGTERM or when no trace came for network.startup_timeout seconds it "
+        "writes the steps traced, marked incomplete. It takes the fleet's scenario and "
+        "mode arguments, as the logger does.",
+    )
+    _scenario_args(p)
+    _mode_args(p)
+    p.add_argument("--out", type=Path, required=True, help="folder for the run's files")
+    p.add_argument("--report", type=Path, help="write the plant's report (JSON) here")
+    _net_args(p)
 
     p = sub.add_parser(
         "report",
@@ -219,7 +274,8 @@ def build_parser() -> argparse.ArgumentParser:
         "credentials",
         help="write a credentials file for a fleet's secure mode",
         description="Write user:password lines with fresh random passwords for the plant, "
-        "every agent and the observer role (logger, launcher); with --tls, also the "
+        "every agent, every vehicle process, the NSB process, the observer role (logger, "
+        "launcher, record) and the operator; with --tls, also the "
         "fleet's certificate authority and the router's certificate.",
     )
     _scenario_args(p)
@@ -259,6 +315,19 @@ def build_parser() -> argparse.ArgumentParser:
     _bind_arg(p)
     p.add_argument(
         "--save", type=Path, metavar="FILE.rrd", help="also start a logger that writes a recording"
+    )
+    p.add_argument(
+        "--vehicles",
+        action="store_true",
+        help="no plant: one `flotilla vehicle` process per vehicle, rounds on clocks "
+        "(network.timing = 'clock', real time), and `flotilla record` writing the run's files",
+    )
+    p.add_argument(
+        "--clock-spread",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="with --vehicles: offset the processes' clocks evenly over [-S, S] seconds",
     )
 
     p = sub.add_parser(
@@ -322,6 +391,13 @@ def build_parser() -> argparse.ArgumentParser:
     _overrides_arg(p, "override one scenario value in every service")
     p.add_argument("--agents", type=int, help="number of agent services (default: the scenario's)")
     p.add_argument("--speed", type=float, default=10.0, help="real-time speed factor (default 10)")
+    p.add_argument(
+        "--vehicles",
+        action="store_true",
+        help="no plant: one vehicle service per vehicle on synchronised clocks "
+        "(network.timing = clock) and `flotilla record` for the run's files, as "
+        "docker-compose.vehicles.yml",
+    )
     p.add_argument("--out", type=Path, help="write here instead of to stdout")
 
     p = sub.add_parser(
@@ -468,7 +544,9 @@ def _bus(scn, own: int | None, args: argparse.Namespace):
     except ValueError as e:
         raise ScenarioError(f"network: {e}") from None
     settings = preflight.Settings.of(scn, args.listen, args.connect)
-    return preflight.open_bus(cfg, settings, preflight.owner(own, scn.control.nsb_process))
+    clocked = scn.vehicles if scn.network.timing == "clock" else 0
+    who = preflight.owner(own, scn.control.nsb_process, clocked)
+    return preflight.open_bus(cfg, settings, who)
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
@@ -482,12 +560,22 @@ def cmd_agent(args: argparse.Namespace) -> int:
             "controller.kind = 'nsb' with controller.estimate = 'central': no agents run; "
             "the NSB process (`flotilla nsb`) commands every vehicle"
         )
+    if scn.control.kind == "nsb" and scn.network.timing == "clock":
+        raise ScenarioError(
+            "controller.kind = 'nsb': its agents take their states from the plant; "
+            "give network.timing = 'plant'"
+        )
     if not 0 <= args.id < scn.vehicles:
         raise ScenarioError(f"--id: must lie in 0 .. {scn.vehicles - 1}, got {args.id}")
     steps = _steps(scn, args.duration)
+    if scn.network.timing == "clock" and not args.realtime:
+        raise StartupError(
+            "network.timing = 'clock': every process runs on its clock, so the agent too",
+            "add --realtime (and the fleet's --speed)",
+        )
     realtime = bool(args.realtime)
     speed = _speed(args)
-    timing = agent_timing(scn, realtime, speed)
+    timing = agent_timing(scn, realtime, speed, args.clock_offset)
     me = hello(scn, "agent", args.id, realtime, speed, steps * scn.horizon.dt)
     _logging()
     bus = _bus(scn, 1 + args.id, args)
@@ -502,6 +590,67 @@ def cmd_agent(args: argparse.Namespace) -> int:
         return run_scenario_agent(scn, core, bus, steps, timing, hello=me)
     finally:
         bus.close()
+
+
+def cmd_vehicle(args: argparse.Namespace) -> int:
+    import signal
+
+    from sim.fleet.handshake import hello
+    from sim.fleet.netcfg import clock_rounds, vehicle_endpoint
+    from sim.onboard.process import run_vehicle
+    from sim.plant.process import STOPPED, StoppedError
+
+    scn = load(args.scenario, args.overrides)
+    if scn.network.timing != "clock":
+        raise ScenarioError(
+            f"network.timing = {scn.network.timing!r}: the plant simulates every vehicle; "
+            "a vehicle process needs --set network.timing=clock"
+        )
+    if scn.control.kind == "nsb":
+        raise ScenarioError("controller.kind = 'nsb': the NSB process needs the plant")
+    if not 0 <= args.id < scn.vehicles:
+        raise ScenarioError(f"--id: must lie in 0 .. {scn.vehicles - 1}, got {args.id}")
+    if args.lockstep:
+        raise StartupError("a vehicle process runs on its clock", "drop --lockstep")
+    args.realtime = True
+    speed = _speed(args)
+    steps = _steps(scn, args.duration)
+    rounds = clock_rounds(scn, speed, args.clock_offset)
+    vehicle = _onboard(scn, args.id, args.replay)
+    me = hello(scn, "vehicle", args.id, True, speed, steps * scn.horizon.dt)
+    _logging()
+    bus = _bus(scn, vehicle_endpoint(scn, args.id), args)
+
+    def stop(signum: int, frame) -> None:
+        signal.signal(signum, signal.SIG_IGN)
+        raise StoppedError(f"stopped by {signal.Signals(signum).name}")
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, stop)
+    try:
+        return run_vehicle(scn, vehicle, args.id, bus, steps, rounds, args.out, args.resume, me)
+    except StoppedError as e:  # every step done is in the journal already
+        print(f"flotilla vehicle {args.id}: {e}")
+        return STOPPED
+    finally:
+        bus.close()
+
+
+def _onboard(scn, i: int, replay: Path | None):
+    """The vehicle the process stands for: simulated, or a recorded run played back."""
+    from sim.onboard.simulated import SimulatedVehicle
+
+    simulated = SimulatedVehicle(scn, i)
+    if replay is None:
+        return simulated
+    from sim.onboard.replay import ReplayedVehicle
+
+    try:
+        return ReplayedVehicle(replay, i, simulated.X[0])
+    except (OSError, ValueError) as e:
+        raise StartupError(
+            f"--replay {replay}: {e}", "give a journal.msgpack of this scenario"
+        ) from None
 
 
 def cmd_nsb(args: argparse.Namespace) -> int:
@@ -579,6 +728,36 @@ def cmd_plant(args: argparse.Namespace) -> int:
 
         write_plant_report(args.report, report, scn.vehicles)
     return status or _verdict_status(report.summary)
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from sim import preflight
+    from sim.fleet.netcfg import zenoh_config
+    from sim.watch.record import observe
+    from sim.watch.summary import table
+
+    scn = load(args.scenario, args.overrides)
+    steps = _steps(scn, args.duration)
+    try:
+        cfg = zenoh_config(scn, None, args.mode, args.listen, args.connect)
+    except ValueError as e:
+        raise ScenarioError(f"network: {e}") from None
+    _logging()
+    stop = threading.Event()
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda *_: stop.set())
+    settings = preflight.Settings.of(scn, args.listen, args.connect)
+    bus = preflight.open_bus(cfg, settings, "the observer")
+    try:
+        status, summary = observe(scn, bus, steps, args.out, stop, args.report)
+    finally:
+        bus.close()
+    if summary:
+        print(table(summary))
+    return status or _verdict_status(summary)
 
 
 def cmd_router(args: argparse.Namespace) -> int:
@@ -674,6 +853,13 @@ def cmd_launch(args: argparse.Namespace) -> int:
     from sim.preflight import check_fleet
     from sim.watch.logger import Sinks, check_ports
 
+    if args.vehicles:
+        if args.lockstep:
+            raise StartupError("--vehicles runs every process on its clock", "drop --lockstep")
+        args.realtime = True
+        args.overrides = [*args.overrides, "network.timing=clock"]
+    elif args.clock_spread:
+        raise StartupError("--clock-spread offsets the clocks of --vehicles", "add --vehicles")
     scn = load(args.scenario, args.overrides)
     steps = _steps(scn, args.duration)
     args.speed = _speed(args)
@@ -686,11 +872,17 @@ def cmd_launch(args: argparse.Namespace) -> int:
         *(["--web", "--bind", stream] if args.web else []),
         *(["--save", str(args.save)] if args.save else []),
     ]
+    extra = {
+        "plant": ["--out", str(out), *(["--report", str(args.report)] if args.report else [])],
+        "vehicle": ["--out", str(out)],
+        "record": ["--out", str(out)],
+    }
     return launch(
         scn,
         _cli_args(args, steps * scn.horizon.dt),
-        {"plant": ["--out", str(out), *(["--report", str(args.report)] if args.report else [])]},
+        extra,
         logger=logger or None,
+        clock_spread=args.clock_spread if args.vehicles else None,
     )
 
 
@@ -1090,7 +1282,9 @@ def cmd_compose(args: argparse.Namespace) -> int:
     if args.speed <= 0:
         raise ScenarioError(f"--speed: must be positive, got {args.speed}")
     where = args.out.parent if args.out else Path.cwd()
-    text = render(base, args.scenario, agents, where, args.overrides, speed=args.speed)
+    text = render(
+        base, args.scenario, agents, where, args.overrides, speed=args.speed, vehicles=args.vehicles
+    )
     if args.out:
         args.out.write_text(text)
     else:
@@ -1189,7 +1383,9 @@ def main(argv: list[str] | None = None) -> int:
         "simulate": cmd_simulate,
         "compare": cmd_compare,
         "agent": cmd_agent,
+        "vehicle": cmd_vehicle,
         "plant": cmd_plant,
+        "record": cmd_record,
         "nsb": cmd_nsb,
         "report": cmd_report,
         "router": cmd_router,
