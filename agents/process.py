@@ -137,26 +137,25 @@ class AgentNode(ControllerNode):
         initial pose) on (agents.published)."""
         super().__init__(options)
         self.core, self.liar, self.emulation = core, liar, emulation
+        fleet, timing = options.fleet, options.timing
         self.wire = WIRE_DTYPES[encoding]
         self.agent, self.nbrs = core.agent, core.neighbours
-        self.rounds, self.clock = self.timing.rounds, self.timing.clock
+        self.rounds, self.clock = timing.rounds, timing.clock
         self._name = f"agent {self.agent}"  # as the logs name it
         self._last_done = -1  # the last step done, when the missions heard are installed
         self._epoch: float | None = None  # with rounds on clocks, once agreed
         self._had_state = 0.0  # when the step's state was taken, on this clock
-        self.ports = AgentPorts.of(self.fleet, self.agent, self.nbrs, self.rounds is not None)
+        self.ports = AgentPorts.of(fleet, self.agent, self.nbrs, self.rounds is not None)
         # n: entries of s_i, so of every ADMM packet
         self.decoder = Decoder(core.cfg.n_q, core.problem.layout.n, options.n_x)
         self.drops = DropCounter(logging.getLogger(f"flotilla.agent.{self.agent}"))
         self.barrier: NeighbourBarrier[np.ndarray] = NeighbourBarrier(
-            self.nbrs, self.timing.barrier_timeout, self.drops
+            self.nbrs, timing.barrier_timeout, self.drops
         )
         self.inbox = Inbox()
         self.step = 0  # the step under way, against which packets are stale
         self._arrives = (
-            lockstep_arrivals(self.agent, emulation)
-            if emulation and not self.timing.realtime
-            else None
+            lockstep_arrivals(self.agent, emulation) if emulation and not timing.realtime else None
         )
         self._isolated: frozenset[int] = frozenset()  # neighbours isolated for lying
         self._latest: bytes | None = None  # the last command as sent
