@@ -45,7 +45,7 @@ import numpy as np
 from agents.faults import KINDS as VALUE_KINDS
 from net import keys
 from net.bus import ZenohBus
-from net.health import decode
+from net.health import PERIOD_S, decode
 from net.rejected import Rejected
 from sim.fleet.launch import (
     PLANT_GRACE,
@@ -324,12 +324,15 @@ class Chaos:
             self.children[name].proc.wait()
 
     def now(self) -> float:
-        """Simulated time now, from the plant's last health report and the wall clock."""
+        """Simulated time now, from the plant's last health report and the wall clock
+        since, for one report's period at most: a plant that falls behind its clock (or
+        has finished) is not run ahead of, so no fault comes after the run's end."""
         last = self.health.plant_step()
         if last is None:
             return 0.0
         step, when = last
-        return (step + 1) * self.scn.horizon.dt + (time.monotonic() - when) * self.speed
+        since = min(time.monotonic() - when, PERIOD_S)
+        return (step + 1) * self.scn.horizon.dt + since * self.speed
 
     def wall(self) -> float:
         return time.monotonic() - self.t0
