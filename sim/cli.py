@@ -902,10 +902,14 @@ def cmd_chaos(args: argparse.Namespace) -> int:
     ]
     report = chaos.run(scn, cli_args, faults, args.out, args.speed, steps)
     for f in report["faults"]:
-        back = f["recovered_at"]
+        back, restart = f["recovered_at"], f["restart_wall_s"]
+        if f["sim_start"] is None:  # the plant was done before its time came
+            print(f"{f['kind']:5} {f['target']:10} at {f['at']:7.1f} s: not injected")
+            continue
         print(
             f"{f['kind']:5} {f['target']:10} at {f['sim_start']:7.1f} s: "
             + (f"back in formation at {back:.1f} s" if back is not None else "never recovered")
+            + (f" (restarted in {restart:.2f} wall s)" if restart is not None else "")
         )
     for name, m in report["memory"].items():
         g = m["growth_pct"]
