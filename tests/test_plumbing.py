@@ -195,8 +195,10 @@ def _max_iter(r: Run) -> None:
 
 
 def _tol(r: Run) -> None:
-    # Measured 234 SQP iterations in all against 326.
-    assert r.a["iterations"].sum() < 0.9 * base().a["iterations"].sum()
+    # Measured 234 SQP iterations in all against 240 (326 before the SQP stopped where
+    # the next step it predicts is below the tolerance), and other plans.
+    assert r.a["iterations"].sum() < base().a["iterations"].sum()
+    assert moved(r, base()) > 0.0
 
 
 def _ipopt(r: Run) -> None:
