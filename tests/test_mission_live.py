@@ -134,8 +134,9 @@ def test_a_live_path_change_is_flown_by_every_process_from_the_same_step(tmp_pat
     port = free_port_base(8)
     out = tmp_path / "run"
     launch, log = launch_marine(tmp_path, port, 220)
-    # Ahead of the fleet, wherever it is on the sine then: it flies on to the line's start.
-    params = "{start = [110.0, 0.0], heading = 0.0}"
+    # At the sine's crest, ahead of the fleet (which is 10 to 20 m short of it at the
+    # change): it flies on to the line's start.
+    params = "{start = [60.0, 14.27], heading = 0.0}"
     try:
         step = mission(port, "--path", "line", "--path-params", params, "--lead", "40")
         assert launch.wait(120) == 0, log.read_text()[-3000:]
@@ -149,15 +150,15 @@ def test_a_live_path_change_is_flown_by_every_process_from_the_same_step(tmp_pat
     summary = json.loads((out / "summary.json").read_text())
     (m,) = summary["missions"]
     assert m["step"] == step
-    assert m["path"] == {"kind": "line", "params": {"start": [110.0, 0.0], "heading": 0.0}}
+    assert m["path"] == {"kind": "line", "params": {"start": [60.0, 14.27], "heading": 0.0}}
     ts = np.load(out / "timeseries.npz")
     t, q, q_d, s = ts["t"], ts["q"], ts["q_d"], ts["s"]
     at = step * load("marine").horizon.dt
     after = t >= at
-    # s restarts on the new path, and the slots are on it: the line y = 0 from x = 110.
+    # s restarts on the new path, and the slots are on it: the line y = 14.27 from x = 60.
     assert np.abs(s[after][0]).max() < 0.5
-    assert np.abs(q_d[after].mean(axis=1)[:, 1]).max() < 1e-6
-    assert (q_d[after].mean(axis=1)[:, 0] >= 110.0 - 1e-6).all()
+    assert np.abs(q_d[after].mean(axis=1)[:, 1] - 14.27).max() < 1e-6
+    assert (q_d[after].mean(axis=1)[:, 0] >= 60.0 - 1e-6).all()
     err = np.linalg.norm(q - q_d, axis=-1).max(axis=1)
     reached = t[after & (err <= 0.01)]
     assert reached.size and reached[0] - at <= 90.0, err[after].min()
