@@ -126,3 +126,20 @@ def test_without_the_checks_the_same_liar_drags_the_fleet(tmp_path) -> None:
     run_shells(scn, 90, tmp_path)
     arrays = dict(np.load(tmp_path / "timeseries.npz"))
     assert _spread(arrays, [0, 1, 2, 4, 5], 60.0) > 1.0
+
+
+def test_a_noisy_liar_is_isolated_within_a_few_rounds(
+    caplog: pytest.LogCaptureFixture, tmp_path
+) -> None:
+    # Noise of 5 m: isolated at steps 62 and 63 (seeds 0 to 2); from the last accepted
+    # packet alone it took one neighbour until step 81. The packets believed before the
+    # isolation still move the others (docs/design.md, "Packets that lie").
+    fault = 'faults=[{agent=3, kind="noise", after=60.0, value=5.0}]'
+    scn = load("marine", ["run.duration=70.0", fault])
+    with caplog.at_level(logging.WARNING):
+        run_shells(scn, 70, tmp_path)
+    lines = [r.getMessage() for r in caplog.records if "isolates agent 3" in r.getMessage()]
+    assert sorted(line.split(":")[0] for line in lines) == ["agent 2", "agent 4"], lines
+    for line in lines:
+        step = int(line.split("at step ")[1].split(":")[0])
+        assert 60 <= step <= 60 + scn.network.suspect_rounds + 1, line
