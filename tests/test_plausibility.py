@@ -102,20 +102,25 @@ def _spread(arrays: dict[str, np.ndarray], agents: list[int], after: float) -> f
     return float((s.max(axis=1) - s.min(axis=1)).max())
 
 
+def _isolations(scenario_sets: list[str], steps: int, caplog, tmp_path) -> dict[str, int]:
+    """The step at which each agent isolated agent 3, in an in-process run."""
+    scn = load("marine", scenario_sets)
+    with caplog.at_level(logging.WARNING):
+        run_shells(scn, steps, tmp_path)
+    lines = [r.getMessage() for r in caplog.records if "isolates agent 3" in r.getMessage()]
+    return {line.split(":")[0]: int(line.split("at step ")[1].split(":")[0]) for line in lines}
+
+
 @pytest.mark.parametrize("kind, value", [("offset", 50.0), ("frozen", 0.0), ("wrong_id", 0.0)])
 def test_a_lying_agent_is_isolated_and_the_others_stay_together(
     kind: str, value: float, caplog: pytest.LogCaptureFixture, tmp_path
 ) -> None:
     fault = f'faults=[{{agent=3, kind="{kind}", after=60.0, value={value}}}]'
-    scn = load("marine", ["run.duration=90.0", fault])
-    with caplog.at_level(logging.WARNING):
-        run_shells(scn, 90, tmp_path)
-    lines = [r.getMessage() for r in caplog.records if "isolates agent 3" in r.getMessage()]
+    isolated = _isolations(["run.duration=90.0", fault], 90, caplog, tmp_path)
     # Both of its neighbours, within network.suspect_rounds rounds of the first lie.
-    assert sorted(line.split(":")[0] for line in lines) == ["agent 2", "agent 4"], lines
-    for line in lines:
-        step = int(line.split("at step ")[1].split(":")[0])
-        assert 60 <= step <= 60 + scn.network.suspect_rounds, line
+    assert sorted(isolated) == ["agent 2", "agent 4"], isolated
+    suspect = load("marine").network.suspect_rounds
+    assert all(60 <= step <= 60 + suspect for step in isolated.values()), isolated
     arrays = dict(np.load(tmp_path / "timeseries.npz"))
     assert _spread(arrays, [0, 1, 2, 4, 5], 60.0) <= 1e-2
 
@@ -135,11 +140,7 @@ def test_a_noisy_liar_is_isolated_within_a_few_rounds(
     # packet alone it took one neighbour until step 81. The packets believed before the
     # isolation still move the others (docs/design.md, "Packets that lie").
     fault = 'faults=[{agent=3, kind="noise", after=60.0, value=5.0}]'
-    scn = load("marine", ["run.duration=70.0", fault])
-    with caplog.at_level(logging.WARNING):
-        run_shells(scn, 70, tmp_path)
-    lines = [r.getMessage() for r in caplog.records if "isolates agent 3" in r.getMessage()]
-    assert sorted(line.split(":")[0] for line in lines) == ["agent 2", "agent 4"], lines
-    for line in lines:
-        step = int(line.split("at step ")[1].split(":")[0])
-        assert 60 <= step <= 60 + scn.network.suspect_rounds + 1, line
+    isolated = _isolations(["run.duration=70.0", fault], 70, caplog, tmp_path)
+    assert sorted(isolated) == ["agent 2", "agent 4"], isolated
+    suspect = load("marine").network.suspect_rounds
+    assert all(60 <= step <= 60 + suspect + 1 for step in isolated.values()), isolated
