@@ -282,10 +282,10 @@ class Chaos:
     """The fleet's processes, started, killed and restarted by name."""
 
     def __init__(
-        self, scn: Scenario, cli_args: list[str], out: Path, speed: float, steps: int = 0
+        self, scn: Scenario, cli_args: list[str], out: Path, speed: float, steps: int
     ) -> None:
         self.scn, self.cli_args, self.out, self.speed = scn, cli_args, out, speed
-        self.run_wall_s = steps * scn.horizon.dt / speed
+        self.steps, self.run_wall_s = steps, steps * scn.horizon.dt / speed
         self.children: dict[str, Child] = {}
         # name → wall (monotonic) of every restart: each began a new process
         self.restarted: dict[str, list[float]] = {}
@@ -338,12 +338,17 @@ class Chaos:
         return time.monotonic() - self.t0
 
     def wait_until(self, t: float) -> bool:
-        """Until simulated time t; False if the plant has finished first."""
-        while self.now() < t:
-            if self.children["plant"].proc.poll() is not None:
+        """Until simulated time t; False if the plant has done its last step first (a
+        plant behind its clock can be: no fault is injected after the run)."""
+        while True:
+            last = self.health.plant_step()
+            if self.children["plant"].proc.poll() is not None or (
+                last is not None and last[0] >= self.steps - 2
+            ):
                 return False
+            if self.now() >= t:
+                return True
             time.sleep(0.05)
-        return True
 
     def inject(self, f: Fault, faults: list[Fault]) -> None:
         # Loss spells and value faults are in the scenario: they begin at their time.
