@@ -65,8 +65,9 @@ class Memory:
     # The schedule's entry (agents.mission) this memory was planned in: a step in a later
     # one restarts what the change moves (a new speed's s and z, a new path's s at 0).
     entry: int = 0
-    # Until this round the packet checks' jump rule rests (agents.plausibility): the
-    # regroup after a new path moves the fleet's s apart by more than a round allows.
+    # Until this round the packet checks' jump and rough rules rest (agents.plausibility):
+    # the first rounds and the regroup after a new path move the fleet's s apart by more
+    # than a round allows.
     regroup_until: int = 0
 
 
@@ -135,6 +136,9 @@ class AgentCore:
             z={j: rho * S for j in self.neighbours},
             lam_g=np.zeros(self.problem.n_g),
             frame=self.flat.frame(x0),
+            # The first rounds agree from every agent's own guess, as after a new path:
+            # a fleet started scattered moves its s by more than a round allows then.
+            regroup_until=self.cfg.admm.K_init,
         )
 
     def catch_up(self, S: np.ndarray, steps: int) -> np.ndarray:

@@ -47,6 +47,13 @@ MUTATIONS = [
         ("tests/test_plausibility.py",),
     ),
     Mutation(
+        "rough-changes-believed",
+        "agents/plausibility.py",
+        'reason = "rough"',
+        "return None, Trust(w, e, r, 0, e, r)",
+        ("tests/test_plausibility.py::test_each_rule_names_what_is_wrong",),
+    ),
+    Mutation(
         "liars-never-isolated",
         "agents/core.py",
         "isolated = mem.isolated | liars",

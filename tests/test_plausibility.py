@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from agents.faults import Liar, ValueFault
-from agents.plausibility import JUMP, WINDOW, Trust, judge
+from agents.plausibility import JUMP, ROUGH, WINDOW, Trust, judge
 from sim.fleet.inprocess import run_shells
 from sim.scenario import ScenarioError, load
 
@@ -34,6 +34,12 @@ def test_each_rule_names_what_is_wrong() -> None:
     assert judge(honest(0), S + 1, trust, 1, RHO, S_T)[0] == "frozen"
     assert judge(honest(1) + RHO * 1.1 * WINDOW * S_T, S + 1, trust, 1, RHO, S_T)[0] == "window"
     assert judge(honest(1) + RHO * 1.5 * JUMP * S_T, S + 1, trust, 1, RHO, S_T)[0] == "jump"
+    # A zigzag within the jump allowance: its second differences are 2 ROUGH s_T.
+    zigzag = RHO * 0.5 * ROUGH * S_T * np.resize([1.0, -1.0], S.shape)
+    assert judge(honest(1) + zigzag, S + 1, trust, 1, RHO, S_T)[0] == "rough"
+    # A smooth change as large passes: what a fleet does in a round.
+    ramp = RHO * 0.8 * JUMP * S_T * np.linspace(0.0, 1.0, S.size)
+    assert judge(honest(1) + ramp, S + 1, trust, 1, RHO, S_T)[0] is None
 
 
 def test_the_jump_allowance_grows_with_the_rounds_since_the_last_accepted_packet() -> None:
@@ -47,19 +53,23 @@ def test_the_jump_allowance_grows_with_the_rounds_since_the_last_accepted_packet
 
 
 def test_noise_is_rejected_from_the_last_packet_received_too() -> None:
-    # Noise of 5 m (σ) on every coefficient: measured from the last accepted packet alone,
-    # the allowance grows with every rejection until it lets a noisy packet in, and the
-    # count starts again; consecutive noisy packets differ by √2 σ, an honest one's do not.
-    for seed in range(20):
-        rng = np.random.default_rng(seed)
-        _, trust = judge(honest(0), S, Trust(), 0, RHO, S_T)
-        rejected = []
-        for k in range(1, 9):
-            noisy = honest(k) + RHO * rng.normal(0.0, 5.0, S.shape)
-            reason, trust = judge(noisy, S + k, trust, k, RHO, S_T)
-            rejected.append(reason is not None)
-        # Three in a row (network.suspect_rounds) within the first eight rounds.
-        assert any(all(rejected[k : k + 3]) for k in range(6)), (seed, rejected)
+    # Noise of σ on every coefficient: measured from the last accepted packet alone, the
+    # allowance grows with every rejection until it lets a noisy packet in, and the count
+    # starts again; consecutive noisy packets differ by √2 σ, an honest one's do not, and
+    # their change is rough along the horizon (√6 σ second differences from an honest
+    # packet, √12 σ from a noisy one), an honest one's smooth. 2 m is within the jump
+    # allowance (7.5 m here) in most coefficients.
+    for sigma in (5.0, 2.0):
+        for seed in range(20):
+            rng = np.random.default_rng(seed)
+            _, trust = judge(honest(0), S, Trust(), 0, RHO, S_T)
+            rejected = []
+            for k in range(1, 9):
+                noisy = honest(k) + RHO * rng.normal(0.0, sigma, S.shape)
+                reason, trust = judge(noisy, S + k, trust, k, RHO, S_T)
+                rejected.append(reason is not None)
+            # Three in a row (network.suspect_rounds) within the first eight rounds.
+            assert any(all(rejected[k : k + 3]) for k in range(6)), (sigma, seed, rejected)
     # A neighbour that sent one packet beyond a round's jump is believed again two rounds
     # on: the round after, its packet is as far from the one before; not isolated.
     _, trust = judge(honest(0), S, Trust(), 0, RHO, S_T)
@@ -111,7 +121,16 @@ def _isolations(scenario_sets: list[str], steps: int, caplog, tmp_path) -> dict[
     return {line.split(":")[0]: int(line.split("at step ")[1].split(":")[0]) for line in lines}
 
 
-@pytest.mark.parametrize("kind, value", [("offset", 50.0), ("frozen", 0.0), ("wrong_id", 0.0)])
+@pytest.mark.parametrize(
+    "kind, value",
+    [
+        ("offset", 50.0),
+        ("frozen", 0.0),
+        ("scaled", 1.5),
+        ("noise", 5.0),
+        ("wrong_id", 0.0),
+    ],
+)
 def test_a_lying_agent_is_isolated_and_the_others_stay_together(
     kind: str, value: float, caplog: pytest.LogCaptureFixture, tmp_path
 ) -> None:
@@ -122,7 +141,10 @@ def test_a_lying_agent_is_isolated_and_the_others_stay_together(
     suspect = load("marine").network.suspect_rounds
     assert all(60 <= step <= 60 + suspect for step in isolated.values()), isolated
     arrays = dict(np.load(tmp_path / "timeseries.npz"))
+    # The other five stay together, and on their slots.
     assert _spread(arrays, [0, 1, 2, 4, 5], 60.0) <= 1e-2
+    late = arrays["t"] >= 60.0
+    assert arrays["path_error"][late][:, [0, 1, 2, 4, 5]].max() <= 0.05
 
 
 def test_without_the_checks_the_same_liar_drags_the_fleet(tmp_path) -> None:
@@ -131,16 +153,3 @@ def test_without_the_checks_the_same_liar_drags_the_fleet(tmp_path) -> None:
     run_shells(scn, 90, tmp_path)
     arrays = dict(np.load(tmp_path / "timeseries.npz"))
     assert _spread(arrays, [0, 1, 2, 4, 5], 60.0) > 1.0
-
-
-def test_a_noisy_liar_is_isolated_within_a_few_rounds(
-    caplog: pytest.LogCaptureFixture, tmp_path
-) -> None:
-    # Noise of 5 m: isolated at steps 62 and 63 (seeds 0 to 2); from the last accepted
-    # packet alone it took one neighbour until step 81. The packets believed before the
-    # isolation still move the others (docs/design.md, "Packets that lie").
-    fault = 'faults=[{agent=3, kind="noise", after=60.0, value=5.0}]'
-    isolated = _isolations(["run.duration=70.0", fault], 70, caplog, tmp_path)
-    assert sorted(isolated) == ["agent 2", "agent 4"], isolated
-    suspect = load("marine").network.suspect_rounds
-    assert all(60 <= step <= 60 + suspect + 1 for step in isolated.values()), isolated
