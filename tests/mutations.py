@@ -54,6 +54,16 @@ MUTATIONS = [
         ("tests/test_plausibility.py::test_each_rule_names_what_is_wrong",),
     ),
     Mutation(
+        "first-rounds-judged-by-every-rule",
+        "agents/core.py",
+        "regroup_until=self.cfg.admm.K_init,",
+        "regroup_until=0,",
+        (
+            "tests/test_plausibility.py::"
+            "test_a_fleet_started_far_apart_rejects_no_packet_while_it_agrees",
+        ),
+    ),
+    Mutation(
         "liars-never-isolated",
         "agents/core.py",
         "isolated = mem.isolated | liars",

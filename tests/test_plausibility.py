@@ -11,6 +11,7 @@ import pytest
 from agents.faults import Liar, ValueFault
 from agents.plausibility import JUMP, ROUGH, WINDOW, Trust, judge
 from sim.fleet.inprocess import run_shells
+from sim.fleet.runner import Fleet
 from sim.scenario import ScenarioError, load
 
 RHO, S_T = 10.0, 75.0
@@ -153,3 +154,33 @@ def test_without_the_checks_the_same_liar_drags_the_fleet(tmp_path) -> None:
     run_shells(scn, 90, tmp_path)
     arrays = dict(np.load(tmp_path / "timeseries.npz"))
     assert _spread(arrays, [0, 1, 2, 4, 5], 60.0) > 1.0
+
+
+def test_a_fleet_started_far_apart_rejects_no_packet_while_it_agrees(
+    caplog: pytest.LogCaptureFixture, tmp_path
+) -> None:
+    # Unicycles 20 to 38 m behind their slots, headings up to ±1.2 rad: their first
+    # packets jump by more than a round allows while step 0's rounds agree from each
+    # agent's own guess (one jump and eight rough rejections in rounds 2 to 6 when the
+    # rules judged those rounds too).
+    plain = load("unicycle", ["initial.positions=[]", "initial.headings=[]"])
+    fleet = Fleet(plain)
+    slots = (
+        fleet.path.position(np.array(0.0)) + fleet.offsets @ fleet.path.rotation(np.array(0.0)).T
+    )
+    rng = np.random.default_rng(7)
+    pos = slots - np.array([1.0, 0.0]) * rng.uniform(20.0, 38.0, (len(slots), 1))
+    pos += rng.uniform(-3.0, 3.0, slots.shape)
+    heading = rng.uniform(-1.2, 1.2, len(slots))
+    scn = load(
+        "unicycle",
+        [
+            f"initial.positions={pos.tolist()}",
+            f"initial.headings={heading.tolist()}",
+            "initial.speeds=[]",
+            "run.duration=4.0",
+        ],
+    )
+    with caplog.at_level(logging.WARNING):
+        run_shells(scn, round(4.0 / scn.horizon.dt), tmp_path)
+    assert not [r for r in caplog.records if "implausible" in r.getMessage()]
