@@ -158,8 +158,9 @@ def test_launch_with_save_records_every_step_of_every_vehicle(tmp_path: Path) ->
     assert (solve > 0).all() and (barrier >= 0).all() and np.isfinite(barrier).all()
     # The process's CPU in a step holds its solve's.
     assert (cpu >= solve).all()
-    # One packet to each of two neighbours per round; K_init rounds at step 0.
-    packet = len(encode(AdmmMsg(1, 0, 0, 1, np.zeros(13))))
+    # One packet to each of two neighbours per round; K_init rounds at step 0. Its send
+    # stamp takes five bytes from 2**16 µs on (all but 65 ms of every 71.6 minutes).
+    packet = len(encode(AdmmMsg(1, 0, 0, 1, np.zeros(13), sent=1 << 31)))
     assert (sent[1:] == 2 * packet).all() and (sent[0] == scn.admm.K_init * 2 * packet).all()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
