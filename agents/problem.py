@@ -27,7 +27,7 @@ from agents.mission import changes_speed
 from agents.pathmodel import PathModel
 from agents.separation import Separation, slots
 from agents.splines import Basis, apply, gauss
-from agents.sqp import GaussNewtonSQP, NlpSpec, Result
+from agents.sqp import GaussNewtonSQP, NlpSpec, Result, trailing_inequalities
 from agents.warmstart import checked
 
 
@@ -239,7 +239,6 @@ class LocalProblem:
         r, phi_speed = residual(Y, S, ps, Qh, U_d=ps.get("U_d"))
         phi = phi_speed - ca.dot(zsum, S) + self.cfg.admm.rho / 2 * d * ca.dot(S, S)
         g, lbg, ubg = self.flat.constraints(Y)
-        screened = 0
         if self.separation:
             E = xs["E"]
             w = self.cfg.safety.penalty
@@ -251,8 +250,9 @@ class LocalProblem:
             g = ca.vertcat(ca.SX(g), gs)
             lbg = np.concatenate([lbg, np.full(gs.shape[0], -np.inf)])
             ubg = np.concatenate([ubg, np.zeros(gs.shape[0])])
-            # Nearly always slack: each QP goes without them while its step keeps them.
-            screened = gs.shape[0]
+        # The input bounds and the separation, slack once the vehicle follows its slot:
+        # each QP goes without them while its step keeps them (agents.sqp).
+        screened = trailing_inequalities(lbg, ubg)
         spec = NlpSpec(x, p, r, phi, ca.SX(g), lbg, ubg, screened)
         self.solver = Solver(spec, self.cfg.solver)
         self.n_g = self.solver.n_g

@@ -38,9 +38,15 @@ class NlpSpec:
     g: ca.SX
     lbg: np.ndarray
     ubg: np.ndarray
-    # The last `screened` rows of g are left out of a QP while its step keeps them without
-    # them (the separation's half-planes, agents.separation: nearly always slack).
+    # The last `screened` rows of g, inequalities all, are left out of a QP while its step
+    # keeps them without them (`trailing_inequalities`).
     screened: int = 0
+
+
+def trailing_inequalities(lbg: np.ndarray, ubg: np.ndarray) -> int:
+    """How many of the last rows of g are inequalities: the rows a QP can go without."""
+    narrow = np.flatnonzero(ubg - lbg <= 4 * FEAS_TOL)
+    return int(len(lbg) - (narrow[-1] + 1 if narrow.size else 0))
 
 
 # Halvings of the step before the line search gives up and takes the last one.
@@ -119,12 +125,15 @@ class GaussNewtonSQP:
         self.ubg = np.where(wide, spec.ubg - FEAS_TOL, spec.ubg)
         Jg = ca.jacobian(spec.g, x)
         # Screened rows (NlpSpec.screened): DAQP's time grows with its rows, about 0.8 µs
-        # each at this size, and the separation's 84 rows of a marine agent made its QP
-        # four times as slow while none of them was active. Each iteration first solves
-        # the QP without them, which is the full QP's solution whenever its step keeps
-        # them (a convex QP's optimum that satisfies the rows left out is optimal with
-        # them, their multipliers 0), and the full QP only when it does not. The oracle
-        # gives the kept rows' Jacobian for that QP and the screened rows' for the check.
+        # each at this size: the separation's 84 rows of a marine agent made its QP four
+        # times as slow while none of them was active, and a unicycle's 177 input rows,
+        # slack once it follows its slot, cost 150 µs of a 170 µs QP. An iteration
+        # first solves the QP without them, which is the full QP's solution whenever its
+        # step keeps them (a convex QP's optimum that satisfies the rows left out is
+        # optimal with them, their multipliers 0), and the full QP only when it does not;
+        # it goes to the full QP at once while the last multipliers hold one of them
+        # active. The oracle gives the kept rows' Jacobian for that QP and the screened
+        # rows' for the check.
         self.n_kept = k = self.n_g - spec.screened
         extra, names = [], []
         if spec.screened:
@@ -211,7 +220,7 @@ class GaussNewtonSQP:
             q.arg["lbx"][:] = lbx - x
             q.arg["ubx"][:] = ubx - x
             q.arg["lam_a0"][:] = lam_g
-            step = self._reduced_step()
+            step = None if lam_g[self.n_kept :].any() else self._reduced_step()
             if step is not None:
                 d, lam_g = step
             else:
