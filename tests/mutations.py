@@ -271,6 +271,23 @@ MUTATIONS = [
         ("tests/test_warmstart.py",),
     ),
     Mutation(
+        "screened-rows-tried-while-active",
+        "agents/sqp.py",
+        "step = None if lam_g[self.n_kept :].any() else self._reduced_step()",
+        "step = self._reduced_step()",
+        (
+            "tests/test_solver.py::"
+            "test_a_screened_row_is_left_out_while_slack_and_kept_while_its_multiplier_says_active",
+        ),
+    ),
+    Mutation(
+        "input-rows-kept",
+        "agents/problem.py",
+        "screened = trailing_inequalities(lbg, ubg)",
+        "screened = 0",
+        ("tests/test_solver.py::test_a_unicycle_qp_goes_without_its_input_rows",),
+    ),
+    Mutation(
         "fallback-streak-never-grows",
         "sim/watch/verdict.py",
         "self._streak + 1, 0)",

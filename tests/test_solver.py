@@ -119,3 +119,62 @@ def test_solves_cut_short_are_told_apart_from_converged_ones() -> None:
     assert truncated("Maximum_Iterations_Exceeded")  # IPOPT's
     for status in ("converged", "converged, restored", "Solve_Succeeded", "qp failed: x"):
         assert not truncated(status), status
+
+
+def _screened_pair():
+    """min ‖x − a‖² s.t. x0 + x1 ≤ 1, as an inequality a QP may go without, and as a kept
+    row; `a` is the last parameter."""
+    import casadi as ca
+
+    from agents.sqp import GaussNewtonSQP, NlpSpec
+
+    x, p = ca.SX.sym("x", 2), ca.SX.sym("p", 2)
+    spec = NlpSpec(x, p, x - p, ca.SX(0), x[0] + x[1], np.array([-np.inf]), np.array([1.0]), 1)
+    kept = NlpSpec(x, p, x - p, ca.SX(0), x[0] + x[1], np.array([-np.inf]), np.array([1.0]), 0)
+    return GaussNewtonSQP(spec), GaussNewtonSQP(kept)
+
+
+def test_a_screened_row_is_left_out_while_slack_and_kept_while_its_multiplier_says_active(
+    monkeypatch,
+) -> None:
+    from agents.sqp import GaussNewtonSQP, trailing_inequalities
+
+    calls: list[bool] = []
+    reduced = GaussNewtonSQP._reduced_step
+
+    def spy(self):
+        step = reduced(self)
+        calls.append(step is not None)
+        return step
+
+    monkeypatch.setattr(GaussNewtonSQP, "_reduced_step", spy)
+    screened, kept = _screened_pair()
+    box = (np.full(2, -10.0), np.full(2, 10.0))
+    # Slack at the optimum: every QP goes without the row.
+    slack = screened.solve(np.zeros(2), np.array([0.2, 0.3]), *box)
+    assert slack.success and np.allclose(slack.x, [0.2, 0.3]) and calls and all(calls)
+    assert slack.lam_g[0] == 0.0
+    # Active: the step without it leaves the row, so the full QP gives the step.
+    calls.clear()
+    active = screened.solve(np.zeros(2), np.array([1.0, 1.0]), *box)
+    assert active.success and np.allclose(active.x, [0.5, 0.5], atol=1e-7)
+    assert calls[0] is False and active.lam_g[0] > 0
+    # From those multipliers the row is held active: no QP without it is tried.
+    calls.clear()
+    again = screened.solve(active.x, np.array([1.0, 1.0]), *box, active.lam_g)
+    assert again.success and calls == []
+    for a in ([0.2, 0.3], [1.0, 1.0], [3.0, -0.5]):
+        same = kept.solve(np.zeros(2), np.array(a), *box)
+        assert np.abs(same.x - screened.solve(np.zeros(2), np.array(a), *box).x).max() < 1e-9
+    # Which rows are screened: the inequalities after the last equality.
+    assert trailing_inequalities(np.array([0.0, -1, 0]), np.array([0.0, 1, np.inf])) == 2
+    assert trailing_inequalities(np.array([-1.0, 0]), np.array([1.0, 0])) == 0
+    assert trailing_inequalities(np.zeros(0), np.zeros(0)) == 0
+
+
+def test_a_unicycle_qp_goes_without_its_input_rows() -> None:
+    scn = load("unicycle", [])
+    fleet = Fleet(scn)
+    core = AgentCore(scn.controller, 0, fleet.neighbours[0], fleet.offsets[0], fleet.path)
+    sqp = core.problem.solver._sqp
+    assert sqp.n_g == 177 and sqp.n_kept == 0
