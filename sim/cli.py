@@ -464,6 +464,16 @@ def build_parser() -> argparse.ArgumentParser:
         "recording, alternately, and compare the plants' run times.",
     )
     b.add_argument("--repeat", type=int, default=3, help="runs of each kind (default 3)")
+    b = bsub.add_parser(
+        "wire",
+        help="CPU time and latency of a bare message over the fleet's Zenoh bus",
+        description="Ping-pong a packet of an ADMM packet's size between two processes over "
+        "the fleet's Zenoh bus, each handing every delivery to its main thread as the "
+        "shells do, and print the CPU time per message (both ends, every thread) and the "
+        "one-way latency: the least that `bench rounds` can measure per message here.",
+    )
+    b.add_argument("--rounds", type=int, default=2000, help="round trips (default 2000)")
+    b.add_argument("--json", action="store_true", help="print one JSON object")
     return parser
 
 
@@ -1128,6 +1138,11 @@ def cmd_bench_rounds(args: argparse.Namespace) -> int:
     agent_overhead = agent_cpu - local
     # The same run in one process over the in-memory bus, start-up excluded alike.
     inproc_s = float(np.sum(run_shells(scn, args.steps).step_ms)) / 1e3
+    # What a bare message costs on this machine and binding (sim.experiments.wire): the
+    # least the CPU per message above could be.
+    from sim.experiments.wire import measure
+
+    wire_us = measure().cpu_per_message_us
     zenoh_s = float(np.sum(rep["step_ms"])) / 1e3
     result = {
         "scenario": scn.run.name,
@@ -1147,6 +1162,7 @@ def cmd_bench_rounds(args: argparse.Namespace) -> int:
         "local_step_ms_median": float(np.median(local)),
         "messages_per_step": messages,
         "cpu_per_message_us_median": float(np.median(per_message_us)),
+        "wire_cpu_per_message_us": wire_us,
         "agent_overhead_ms_median": float(np.median(agent_overhead)),
         "run_s": zenoh_s,
         "inprocess_run_s": inproc_s,
@@ -1174,7 +1190,8 @@ def cmd_bench_rounds(args: argparse.Namespace) -> int:
         )
         print(
             f"  CPU per message {result['cpu_per_message_us_median']:.0f} us (both ends, "
-            f"zenoh's threads included); each agent's CPU beyond its local step "
+            f"zenoh's threads included; a bare message over the bus {wire_us:.0f} us); each "
+            "agent's CPU beyond its local step "
             f"{result['agent_overhead_ms_median']:.3f} ms"
         )
         print(
@@ -1326,6 +1343,22 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return run_experiment(args.sweep, args.out, args.jobs, args.remeasure)
 
 
+def cmd_bench_wire(args: argparse.Namespace) -> int:
+    from sim.experiments import wire
+
+    if args.rounds < 10:
+        raise StartupError(
+            f"--rounds {args.rounds}: too few to measure", "give --rounds 10 or more"
+        )
+    try:
+        cost = wire.measure(args.rounds)
+    except RuntimeError as e:
+        print(f"flotilla: error: bench wire: {e}", file=sys.stderr)
+        return 1
+    print(strict_json.dumps(wire.as_json(cost)) if args.json else wire.describe(cost))
+    return 0
+
+
 def cmd_bench_solve(args: argparse.Namespace) -> int:
     from sim.fleet.runner import simulate
 
@@ -1402,7 +1435,12 @@ def main(argv: list[str] | None = None) -> int:
         "mission": cmd_mission,
         "experiment": cmd_experiment,
         "netns": cmd_netns,
-        "bench": {"solve": cmd_bench_solve, "rounds": cmd_bench_rounds, "logger": cmd_bench_logger},
+        "bench": {
+            "solve": cmd_bench_solve,
+            "rounds": cmd_bench_rounds,
+            "logger": cmd_bench_logger,
+            "wire": cmd_bench_wire,
+        },
     }
     handler = handlers[args.command]
     if isinstance(handler, dict):

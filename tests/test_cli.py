@@ -60,6 +60,32 @@ def test_bench_rounds_splits_the_step_and_accounts_for_every_process_cpu(capsys)
     assert out["cpu_ms_median"] >= out["plant_cpu_ms_median"] + 6 * 0.5 * out["agent_cpu_ms_median"]
     # The processes cannot have used more CPU than the cores had in the same wall time.
     assert out["cpu_bound_ms_median"] <= 1.2 * out["step_ms_median"]
+    # A fleet's message costs more than a bare one, which decodes and checks nothing.
+    assert 0 < out["wire_cpu_per_message_us"] < out["cpu_per_message_us_median"]
+
+
+def test_bench_wire_measures_both_ends_of_a_bare_message(capsys) -> None:
+    assert main(["bench", "wire", "--rounds", "200", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["rounds"] == 200 and out["size"] == 140
+    # Both processes' CPU, counted per message: the mean of the two per-round figures.
+    ends = (out["ping_cpu_per_round_us"] + out["pong_cpu_per_round_us"]) / 2
+    assert out["cpu_per_message_us"] == pytest.approx(ends)
+    # Each end puts, is delivered to and wakes its main thread once a round.
+    assert out["ping_cpu_per_round_us"] > 5 and out["pong_cpu_per_round_us"] > 5
+    assert 0 < out["one_way_us_median"] <= out["one_way_us_p99"]
+
+
+def test_bench_wire_says_when_the_other_end_never_answers(monkeypatch, capsys) -> None:
+    import subprocess
+
+    import sim.experiments.wire as wire
+
+    # The other end exits at once instead of answering.
+    popen = subprocess.Popen
+    monkeypatch.setattr(wire.subprocess, "Popen", lambda args, **kw: popen(["true"], **kw))
+    assert main(["bench", "wire", "--rounds", "20"]) == 1
+    assert "never answered" in capsys.readouterr().err
 
 
 def test_bad_scenario_exits_2_with_the_field(capsys) -> None:
