@@ -143,6 +143,20 @@ def fleet_and_watch(
         fleet.stop()
 
 
+def kill_in_lockstep(fleet: Fleet, watch: StepWatch, victim: str = "agent 3") -> tuple[dict, float]:
+    """Start the plant and six agents in lockstep, kill `victim` once step 40 is in, and
+    wait for the rest: the exit statuses and the seconds the run took after the kill."""
+    fleet.start("plant")
+    watch.wait_for_plant(60)
+    for i in range(6):
+        fleet.start(f"agent {i}")
+    watch.wait_for(40, 120)
+    t0 = time.monotonic()
+    fleet.kill(victim)
+    status = fleet.wait_all(120)
+    return status, time.monotonic() - t0
+
+
 def _errors(out: Path, t: float) -> np.ndarray:
     ts = np.load(out / "timeseries.npz")
     return ts["path_error"][np.searchsorted(ts["t"], t)]
@@ -175,15 +189,7 @@ def test_a_killed_agent_does_not_stall_a_lockstep_run(tmp_path: Path) -> None:
     # The round under way when it dies is released at once, not after the lockstep
     # timeout (30 s).
     with fleet_and_watch(tmp_path, 100.0, lockstep=True) as (fleet, watch):
-        fleet.start("plant")
-        watch.wait_for_plant(60)
-        for name in [f"agent {i}" for i in range(6)]:
-            fleet.start(name)
-        watch.wait_for(40, 120)
-        t0 = time.monotonic()
-        fleet.kill("agent 3")
-        status = fleet.wait_all(120)
-        rest = time.monotonic() - t0
+        status, rest = kill_in_lockstep(fleet, watch)
     text = fleet.succeeded(status)
     assert "agent 3 is gone" in text, text
     print(f"the last 60 steps after the kill: {rest:.1f} s")

@@ -8,7 +8,6 @@ import os
 import re
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +28,7 @@ from sim.fleet.roles import commanders
 from sim.scenario import load
 from sim.watch.output import write_run
 from sim.watch.top import Top
-from tests.test_faults import fleet_and_watch
+from tests.test_faults import fleet_and_watch, kill_in_lockstep
 from tests.test_runtime import StateSteps, free_port_base
 
 CLI = [sys.executable, "-m", "sim.cli"]
@@ -93,15 +92,7 @@ def test_the_distributed_nsb_goes_on_without_a_killed_agent(tmp_path: Path) -> N
     # neighbour that waited for it would wait the lockstep timeout, 60 s here, a step.
     with fleet_and_watch(tmp_path, 100.0, lockstep=True) as (fleet, watch):
         fleet.args += ["--set", NSB, "--set", NEIGHBOURS, "--set", "network.lockstep_timeout=60"]
-        fleet.start("plant")
-        watch.wait_for_plant(60)
-        for i in range(6):
-            fleet.start(f"agent {i}")
-        watch.wait_for(40, 120)
-        t0 = time.monotonic()
-        fleet.kill("agent 3")
-        status = fleet.wait_all(120)
-        rest = time.monotonic() - t0
+        status, rest = kill_in_lockstep(fleet, watch)
     text = fleet.succeeded(status)
     for j in (2, 4):
         assert f"agent {j}: neighbour 3 is gone; going on without it" in text, text
