@@ -172,7 +172,11 @@ class Health:
         if now >= self._marks[-1][0] + 1.5 * self._period:
             # No steps (the logger) or none for a while: mark here, so rates fall to 0.
             self._marks.append((now, step, self._bus.sent()))
-        (t0, step0, sent0), (t1, step1, sent) = self._marks[0], self._marks[-1]
+        # From the first mark taken at a step: a fleet that began stepping less than the
+        # window ago has its rate from then on, not 0 until its start mark ages out.
+        stepped = [m for m in self._marks if m[1] >= 0]
+        first = stepped[0] if len(stepped) > 1 else self._marks[0]
+        (t0, step0, sent0), (t1, step1, sent) = first, self._marks[-1]
         span = max(t1 - t0, 1e-9)
         classes: dict[str, list[int]] = {}
         for key, (puts, nbytes) in sent.items():

@@ -54,6 +54,21 @@ def test_a_report_counts_puts_bytes_and_steps_per_key_class() -> None:
     assert msg.rss_bytes > 1e6
 
 
+def test_a_fleet_that_just_began_stepping_has_its_rate_at_once() -> None:
+    # Stepping starts late (a process waits for its peers first); two marks of steps
+    # give the rate, long before the mark taken at the start leaves the window.
+    health = reporter(MemoryBus(), period=0.05)
+    try:
+        time.sleep(0.2)
+        for k in range(12):
+            health.step(k)
+            time.sleep(0.01)
+        msg = health.report()
+    finally:
+        health.close()
+    assert msg.step == 11 and 10 < msg.step_hz < 110  # a step every 10 ms or more; 0 before
+
+
 def test_a_report_on_another_processs_key_is_rejected() -> None:
     bus = MemoryBus()
     health = reporter(bus)
