@@ -1346,12 +1346,10 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 def cmd_bench_wire(args: argparse.Namespace) -> int:
     from sim.experiments import wire
 
-    if args.rounds < 10:
-        raise StartupError(
-            f"--rounds {args.rounds}: too few to measure", "give --rounds 10 or more"
-        )
     try:
         cost = wire.measure(args.rounds)
+    except ValueError as e:
+        raise StartupError(f"--{e}", "give --rounds 10 or more") from None
     except RuntimeError as e:
         print(f"flotilla: error: bench wire: {e}", file=sys.stderr)
         return 1
